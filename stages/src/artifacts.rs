@@ -1,0 +1,20 @@
+//! The artifact types of DESIGN.md ("Artifacts"), as ports name them.
+
+use engine::{ArtifactType, Form};
+
+const fn table(name: &'static str) -> ArtifactType {
+    ArtifactType { name, form: Form::Table, version: 1 }
+}
+
+pub const VOXELS: ArtifactType = table("voxels");
+pub const MESHES: ArtifactType = table("meshes");
+pub const CONTACTS: ArtifactType = table("contacts");
+pub const SCORES: ArtifactType = table("scores");
+pub const GRASPS: ArtifactType = table("grasps");
+pub const LOG: ArtifactType = table("log");
+pub const BINS: ArtifactType = table("bins");
+pub const SUMMARY: ArtifactType = table("summary");
+pub const CHECKPOINT: ArtifactType =
+    ArtifactType { name: "checkpoint", form: Form::File { extension: "safetensors" }, version: 1 };
+pub const FIGURE: ArtifactType =
+    ArtifactType { name: "figure", form: Form::File { extension: "png" }, version: 1 };

@@ -1,0 +1,17 @@
+//! The stage kinds, one per file, and the registry that lists them. The domain code they wrap
+//! lives in the crates beside this one (`geometry`, `grasp`, `gan`).
+
+pub mod artifacts;
+
+use engine::Registry;
+
+/// Every stage kind, in one table. Adding a kind adds one line here.
+pub fn registry() -> Registry {
+    let mut r = Registry::default();
+    #[cfg(feature = "test-stages")]
+    test_kinds(&mut r);
+    r
+}
+
+#[cfg(feature = "test-stages")]
+fn test_kinds(_r: &mut Registry) {}
