@@ -1,4 +1,5 @@
-//! The artifact types of DESIGN.md ("Artifacts"), as ports name them.
+//! The artifact types of DESIGN.md ("Artifacts"), as ports name them, and the conversions
+//! between their Arrow tables and the domain types (one submodule per artifact).
 
 use engine::{ArtifactType, Form};
 
@@ -18,3 +19,5 @@ pub const CHECKPOINT: ArtifactType =
     ArtifactType { name: "checkpoint", form: Form::File { extension: "safetensors" }, version: 1 };
 pub const FIGURE: ArtifactType =
     ArtifactType { name: "figure", form: Form::File { extension: "png" }, version: 1 };
+pub const SVG: ArtifactType =
+    ArtifactType { name: "svg", form: Form::File { extension: "svg" }, version: 1 };
