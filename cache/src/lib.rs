@@ -75,10 +75,16 @@ impl Cache {
     /// when no other process uses it.
     pub fn open(root: &Path) -> Result<Cache, CacheError> {
         let root = root.to_owned();
+        atomic::ensure_dir(&root)?;
+        // Refuse a newer layout before touching anything in it.
+        let fresh = check_layout(&root)?;
         for sub in ["objects", "entries", "refs", "locks", "tmp"] {
             atomic::ensure_dir(&root.join(sub))?;
         }
-        check_layout(&root)?;
+        if fresh {
+            let version = format!("{LAYOUT_VERSION}\n");
+            atomic::write_atomic(&root.join("tmp"), &root.join("VERSION"), version.as_bytes())?;
+        }
         let tmp = root.join("tmp");
         let active_path = tmp.join(".active");
         let active = lock::open_lock_file(&active_path)?;
@@ -264,8 +270,8 @@ impl Cache {
     }
 }
 
-/// Reads `VERSION`, writing it for a new cache; refuses newer or unreadable layouts.
-fn check_layout(root: &Path) -> Result<(), CacheError> {
+/// Reads `VERSION`; refuses newer or unreadable layouts. `Ok(true)` when there is none yet.
+fn check_layout(root: &Path) -> Result<bool, CacheError> {
     let path = root.join("VERSION");
     match fs::read_to_string(&path) {
         Ok(text) => {
@@ -276,11 +282,9 @@ fn check_layout(root: &Path) -> Result<(), CacheError> {
             if found > LAYOUT_VERSION {
                 return Err(CacheError::NewerLayout { path, found, supported: LAYOUT_VERSION });
             }
-            Ok(())
+            Ok(false)
         }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            atomic::write_atomic(&root.join("tmp"), &path, format!("{LAYOUT_VERSION}\n").as_bytes())
-        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(true),
         Err(source) => Err(CacheError::Io { path, source }),
     }
 }

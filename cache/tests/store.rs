@@ -246,6 +246,13 @@ fn layout_version_is_written_and_newer_is_refused() {
     assert!(matches!(err, CacheError::NewerLayout { found: 999, .. }), "{err:?}");
     assert!(err.to_string().contains("999"), "{err}");
 
+    // A newer cache is left untouched.
+    let newer = dir.path().join("newer");
+    fs::create_dir(&newer).unwrap();
+    fs::write(newer.join("VERSION"), "2").unwrap();
+    assert!(matches!(Cache::open(&newer), Err(CacheError::NewerLayout { found: 2, .. })));
+    assert_eq!(fs::read_dir(&newer).unwrap().count(), 1);
+
     fs::write(root.join("VERSION"), "banana").unwrap();
     assert!(matches!(Cache::open(&root), Err(CacheError::BadLayout { .. })));
 }
