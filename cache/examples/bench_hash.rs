@@ -87,10 +87,15 @@ fn main() {
         .and_then(|out| String::from_utf8_lossy(&out.stdout).trim().parse::<f64>().ok());
 
     let threads = rayon::current_num_threads();
+    // Other work on the machine slows every number here alike; the ratio stays meaningful.
+    let load = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .map(|l| l.split_whitespace().take(3).collect::<Vec<_>>().join(" "));
     let report = serde_json::json!({
         "bench": "hash",
         "bytes": len,
         "threads": threads,
+        "loadavg": load,
         "digest": digest.to_string(),
         "digest_bytes_gb_per_s": gb / digest_s,
         "blake3_single_thread_gb_per_s": gb / serial_s,
