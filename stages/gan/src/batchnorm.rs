@@ -1,0 +1,331 @@
+//! Batch normalization over the channel axis of (N, C, …) tensors (5-D for the 3-D convolution
+//! layers), fused with the activation that follows it, with running statistics for evaluation
+//! mode.
+//!
+//! Training mode normalizes with the batch mean and biased variance and moves the running
+//! statistics by momentum 0.1 toward the batch mean and the unbiased variance (PyTorch's
+//! convention); evaluation mode uses the running statistics. On the CPU, training mode is one
+//! custom op (statistics, normalization, affine and activation in two passes; the backward in
+//! two more), parallel over channels and chunks with a fixed reduction order per channel, so
+//! results do not depend on the thread count. On other devices the same function is composed
+//! of candle ops ([`bn_act_composite`]), which is also the oracle of the tests.
+
+use std::sync::{Arc, Mutex};
+
+use candle_core::{CpuStorage, CustomOp3, Device, Layout, Result, Shape, Tensor, Var};
+use rayon::prelude::*;
+
+use crate::cpu;
+
+/// The slope of LeakyReLU for negative inputs.
+pub const LEAKY_SLOPE: f32 = 0.2;
+/// Added to the variance before the square root.
+pub const EPS: f64 = 1e-5;
+/// How far the running statistics move toward each batch's.
+pub const MOMENTUM: f64 = 0.1;
+
+/// The activation applied after the normalization.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    Identity,
+    Relu,
+    /// LeakyReLU with slope [`LEAKY_SLOPE`].
+    LeakyRelu,
+}
+
+impl Activation {
+    #[inline]
+    fn apply(self, v: f32) -> f32 {
+        match self {
+            Activation::Identity => v,
+            Activation::Relu => v.max(0.0),
+            Activation::LeakyRelu => {
+                if v > 0.0 {
+                    v
+                } else {
+                    v * LEAKY_SLOPE
+                }
+            }
+        }
+    }
+
+    /// The derivative, read off the output (the sign of the output is the sign of the input
+    /// for all three).
+    #[inline]
+    fn derivative_from_output(self, y: f32) -> f32 {
+        match self {
+            Activation::Identity => 1.0,
+            Activation::Relu => {
+                if y > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            Activation::LeakyRelu => {
+                if y > 0.0 {
+                    1.0
+                } else {
+                    LEAKY_SLOPE
+                }
+            }
+        }
+    }
+
+    /// The activation as candle ops.
+    pub fn apply_tensor(self, x: &Tensor) -> Result<Tensor> {
+        match self {
+            Activation::Identity => Ok(x.clone()),
+            Activation::Relu => x.relu(),
+            Activation::LeakyRelu => {
+                let pos = x.relu()?;
+                let neg = x.sub(&pos)?;
+                pos + (neg * LEAKY_SLOPE as f64)?
+            }
+        }
+    }
+}
+
+/// A batch-norm layer: learned scale γ and shift β per channel, and running statistics.
+pub struct BatchNorm {
+    pub gamma: Var,
+    pub beta: Var,
+    pub running_mean: Tensor,
+    pub running_var: Tensor,
+}
+
+impl BatchNorm {
+    pub fn channels(&self) -> usize {
+        self.gamma.as_tensor().elem_count()
+    }
+
+    /// Training mode: normalize with the batch statistics, apply `act`, update the running
+    /// statistics. With `frozen`, γ and β take no gradient (gradients still flow to `x`).
+    pub fn forward_train(&mut self, x: &Tensor, act: Activation, frozen: bool) -> Result<Tensor> {
+        let (gamma, beta) = if frozen {
+            (self.gamma.as_detached_tensor(), self.beta.as_detached_tensor())
+        } else {
+            (self.gamma.as_tensor().clone(), self.beta.as_tensor().clone())
+        };
+        let (y, mean, var) = bn_act_train(x, &gamma, &beta, act)?;
+        let dims = x.dims();
+        let m = (dims[0] * dims[2..].iter().product::<usize>()) as f64;
+        let unbiased = if m > 1.0 { (var * (m / (m - 1.0)))? } else { var };
+        self.running_mean =
+            ((&self.running_mean * (1.0 - MOMENTUM))? + (mean.detach() * MOMENTUM)?)?;
+        self.running_var =
+            ((&self.running_var * (1.0 - MOMENTUM))? + (unbiased.detach() * MOMENTUM)?)?;
+        Ok(y)
+    }
+
+    /// Evaluation mode: normalize with the running statistics, then apply `act`.
+    pub fn forward_eval(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
+        let shape = channel_shape(x);
+        let scale = (self.running_var.affine(1.0, EPS)?.sqrt()?.recip()? * self.gamma.as_tensor())?;
+        let shift = (self.beta.as_tensor() - (&self.running_mean * &scale)?)?;
+        let y = x
+            .broadcast_mul(&scale.reshape(shape.clone())?)?
+            .broadcast_add(&shift.reshape(shape)?)?;
+        act.apply_tensor(&y)
+    }
+}
+
+/// (1, C, 1, …) for broadcasting per-channel values against `x`.
+fn channel_shape(x: &Tensor) -> Vec<usize> {
+    let mut s = vec![1; x.rank()];
+    s[1] = x.dims()[1];
+    s
+}
+
+/// Training-mode batch norm and activation: returns the output, the batch mean and the batch
+/// (biased) variance per channel. Uses the fused kernel on the CPU.
+pub fn bn_act_train(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    act: Activation,
+) -> Result<(Tensor, Tensor, Tensor)> {
+    if !matches!(x.device(), Device::Cpu) {
+        return bn_act_composite(x, gamma, beta, act);
+    }
+    let saved = Arc::new(Mutex::new(None));
+    let op = BnAct { act, saved: saved.clone() };
+    let y = x.contiguous()?.apply_op3(gamma, beta, op)?;
+    let stats = saved.lock().expect("batch-norm statistics lock").clone();
+    let stats = stats.ok_or_else(|| candle_core::Error::Msg("batch norm ran no forward".into()))?;
+    let c = stats.mean.len();
+    let mean = Tensor::from_vec(stats.mean, c, x.device())?;
+    let var = Tensor::from_vec(stats.var, c, x.device())?;
+    Ok((y, mean, var))
+}
+
+/// Training-mode batch norm and activation composed of candle ops (any device; the oracle of
+/// the fused kernel).
+pub fn bn_act_composite(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    act: Activation,
+) -> Result<(Tensor, Tensor, Tensor)> {
+    let dims = x.dims().to_vec();
+    let (n, c) = (dims[0], dims[1]);
+    let s: usize = dims[2..].iter().product();
+    let m = (n * s) as f64;
+    let x3 = x.reshape((n, c, s))?;
+    let mean = (x3.sum_keepdim(2)?.sum_keepdim(0)? / m)?;
+    let centered = x3.broadcast_sub(&mean)?;
+    let var = (centered.sqr()?.sum_keepdim(2)?.sum_keepdim(0)? / m)?;
+    let inv = var.affine(1.0, EPS)?.sqrt()?.recip()?;
+    let xhat = centered.broadcast_mul(&inv)?;
+    let y =
+        xhat.broadcast_mul(&gamma.reshape((1, c, 1))?)?.broadcast_add(&beta.reshape((1, c, 1))?)?;
+    let y = act.apply_tensor(&y)?.reshape(dims)?;
+    Ok((y, mean.flatten_all()?, var.flatten_all()?))
+}
+
+#[derive(Clone)]
+struct Saved {
+    mean: Vec<f32>,
+    var: Vec<f32>,
+    invstd: Vec<f32>,
+}
+
+struct BnAct {
+    act: Activation,
+    saved: Arc<Mutex<Option<Saved>>>,
+}
+
+/// (N, C, S) of a tensor shape.
+fn ncs(shape: &Shape) -> (usize, usize, usize) {
+    let d = shape.dims();
+    (d[0], d[1], d[2..].iter().product())
+}
+
+/// Per-channel sums over (n, s) of `f(n, c, chunk)`, each channel summed sequentially in f64.
+fn per_channel<F>(n: usize, c: usize, f: F) -> Vec<f64>
+where
+    F: Fn(usize, usize) -> f64 + Sync,
+{
+    (0..c).into_par_iter().map(|ch| (0..n).map(|i| f(i, ch)).sum::<f64>()).collect()
+}
+
+impl CustomOp3 for BnAct {
+    fn name(&self) -> &'static str {
+        "batch-norm-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = cpu::slice(s1, l1)?;
+        let gamma = cpu::slice(s2, l2)?;
+        let beta = cpu::slice(s3, l3)?;
+        let (n, c, s) = ncs(l1.shape());
+        let m = (n * s) as f64;
+        let chunk = |i: usize, ch: usize| &x[(i * c + ch) * s..(i * c + ch + 1) * s];
+        let sums = per_channel(n, c, |i, ch| chunk(i, ch).iter().map(|&v| v as f64).sum());
+        let mean: Vec<f64> = sums.iter().map(|v| v / m).collect();
+        let sq = per_channel(n, c, |i, ch| {
+            let mu = mean[ch];
+            chunk(i, ch).iter().map(|&v| (v as f64 - mu).powi(2)).sum()
+        });
+        let var: Vec<f64> = sq.iter().map(|v| v / m).collect();
+        let invstd: Vec<f64> = var.iter().map(|v| 1.0 / (v + EPS).sqrt()).collect();
+        let mut y = vec![0f32; x.len()];
+        let act = self.act;
+        y.par_chunks_mut(s.max(1)).zip(x.par_chunks(s.max(1))).enumerate().for_each(
+            |(idx, (out, inp))| {
+                let ch = idx % c;
+                let a = (invstd[ch] * gamma[ch] as f64) as f32;
+                let b = beta[ch] - (mean[ch] as f32) * a;
+                for (o, &v) in out.iter_mut().zip(inp) {
+                    *o = act.apply(v * a + b);
+                }
+            },
+        );
+        *self.saved.lock().expect("batch-norm statistics lock") = Some(Saved {
+            mean: mean.iter().map(|&v| v as f32).collect(),
+            var: var.iter().map(|&v| v as f32).collect(),
+            invstd: invstd.iter().map(|&v| v as f32).collect(),
+        });
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        gamma: &Tensor,
+        _beta: &Tensor,
+        res: &Tensor,
+        grad_res: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let saved = self.saved.lock().expect("batch-norm statistics lock").clone();
+        let saved =
+            saved.ok_or_else(|| candle_core::Error::Msg("batch norm ran no forward".into()))?;
+        let (n, c, s) = ncs(x.shape());
+        let m = (n * s) as f64;
+        let act = self.act;
+        let gamma_v = gamma.to_vec1::<f32>()?;
+        let (dx, dgamma, dbeta) = cpu::with_slice(x, |x| {
+            cpu::with_slice(res, |y| {
+                cpu::with_slice(grad_res, |dy| {
+                    let idx = |i: usize, ch: usize| (i * c + ch) * s..(i * c + ch + 1) * s;
+                    let sums: Vec<(f64, f64)> = (0..c)
+                        .into_par_iter()
+                        .map(|ch| {
+                            let (mu, inv) = (saved.mean[ch], saved.invstd[ch]);
+                            let mut db = 0f64;
+                            let mut dg = 0f64;
+                            for i in 0..n {
+                                let r = idx(i, ch);
+                                let mut cb = 0f32;
+                                let mut cg = 0f32;
+                                for ((&xv, &yv), &g) in
+                                    x[r.clone()].iter().zip(&y[r.clone()]).zip(&dy[r])
+                                {
+                                    let d = g * act.derivative_from_output(yv);
+                                    cb += d;
+                                    cg += d * (xv - mu) * inv;
+                                }
+                                db += cb as f64;
+                                dg += cg as f64;
+                            }
+                            (db, dg)
+                        })
+                        .collect();
+                    let mut dx = vec![0f32; x.len()];
+                    dx.par_chunks_mut(s.max(1)).enumerate().for_each(|(k, out)| {
+                        let ch = k % c;
+                        let r = k * s..(k + 1) * s;
+                        let (mu, inv) = (saved.mean[ch], saved.invstd[ch]);
+                        let scale = gamma_v[ch] * inv;
+                        let mb = (sums[ch].0 / m) as f32;
+                        let mg = (sums[ch].1 / m) as f32;
+                        for (((o, &xv), &yv), &g) in
+                            out.iter_mut().zip(&x[r.clone()]).zip(&y[r.clone()]).zip(&dy[r])
+                        {
+                            let d = g * act.derivative_from_output(yv);
+                            let xhat = (xv - mu) * inv;
+                            *o = scale * (d - mb - xhat * mg);
+                        }
+                    });
+                    let dgamma: Vec<f32> = sums.iter().map(|v| v.1 as f32).collect();
+                    let dbeta: Vec<f32> = sums.iter().map(|v| v.0 as f32).collect();
+                    (dx, dgamma, dbeta)
+                })
+            })
+        })???;
+        let dev = x.device();
+        Ok((
+            Some(Tensor::from_vec(dx, x.shape(), dev)?),
+            Some(Tensor::from_vec(dgamma, c, dev)?),
+            Some(Tensor::from_vec(dbeta, c, dev)?),
+        ))
+    }
+}

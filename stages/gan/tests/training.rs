@@ -1,0 +1,182 @@
+//! Acceptance 2 and 3 on a tiny prior (16³ cylinders, small widths): the losses move as a GAN's
+//! should, resuming is exact, the thread count changes nothing, and the policy-gradient
+//! finetune moves the occupied fraction the requested way against the plain continuation.
+
+use gan::{Architecture, Checkpoint, Dataset, Objective, TrainConfig, Trainer};
+use rand::Rng;
+
+const RES: usize = 16;
+
+fn tiny() -> Architecture {
+    Architecture {
+        resolution: RES,
+        z_dim: 16,
+        g_widths: vec![16, 8],
+        d_widths: vec![8, 16],
+        mbd_kernels: 8,
+        mbd_kernel_dim: 3,
+        d_first_batch_norm: true,
+    }
+}
+
+fn config() -> TrainConfig {
+    TrainConfig { batch_size: 8, lr_g: 2.5e-3, lr_d: 1e-3, ..TrainConfig::default() }
+}
+
+/// Solid cylinders along a random grid axis, random radius, length and center.
+fn cylinders(count: usize, seed: u64) -> (Dataset, f64) {
+    let mut r = gan::rng::stream(seed, "cylinders", 0);
+    let mut values = Vec::with_capacity(count * RES * RES * RES);
+    for _ in 0..count {
+        let axis = r.random_range(0..3usize);
+        let radius = r.random_range(2.0..4.0f32);
+        let half = r.random_range(3.0..6.0f32);
+        let c =
+            [r.random_range(6.0..9.0f32), r.random_range(6.0..9.0f32), r.random_range(6.0..9.0f32)];
+        for z in 0..RES {
+            for y in 0..RES {
+                for x in 0..RES {
+                    let p = [x as f32, y as f32, z as f32];
+                    let along = (p[axis] - c[axis]).abs();
+                    let radial: f32 =
+                        (0..3).filter(|&k| k != axis).map(|k| (p[k] - c[k]).powi(2)).sum();
+                    values.push(if along <= half && radial <= radius * radius { 1.0 } else { 0.0 });
+                }
+            }
+        }
+    }
+    let mean = values.iter().map(|&v| v as f64).sum::<f64>() / values.len() as f64;
+    (Dataset::from_densities(RES, values).unwrap(), mean)
+}
+
+fn train(trainer: &mut Trainer, data: &Dataset, n: usize) -> Vec<gan::LogRow> {
+    (0..n).map(|_| trainer.train_step(data, &config()).unwrap()).collect()
+}
+
+fn fresh(seed: u64) -> Trainer {
+    Trainer::new(tiny(), seed, &config(), gan::Device::Cpu).unwrap()
+}
+
+fn bytes(t: &Trainer) -> Vec<u8> {
+    t.checkpoint().unwrap().to_bytes().unwrap()
+}
+
+#[test]
+fn a_short_run_learns_the_prior() {
+    let (data, data_mean) = cylinders(64, 1);
+    let mut t = fresh(7);
+    let before = t.sample(32, 16, 3).unwrap();
+    let rows = train(&mut t, &data, 60);
+    let after = t.sample(32, 16, 3).unwrap();
+    let mean = |v: &[f32]| v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64;
+    // Untrained, G's outputs sit near 0.5; trained, the mean density approaches the data's
+    // (about 0.1 here).
+    assert!((mean(&before) - 0.5).abs() < 0.1, "untrained mean {}", mean(&before));
+    assert!(
+        (mean(&after) - data_mean).abs() < 0.5 * (mean(&before) - data_mean).abs(),
+        "mean {} vs data {data_mean}",
+        mean(&after)
+    );
+    // The discriminator separates real from fake at first, and then the generator catches up.
+    let gap =
+        |r: &[gan::LogRow]| r.iter().map(|r| r.d_real - r.d_fake).sum::<f64>() / r.len() as f64;
+    assert!(gap(&rows[..20]) > 0.0, "D never separated real from fake");
+    assert!(rows.iter().all(|r| r.loss_d.is_finite() && r.loss_g.is_finite()));
+    let first_g = rows[..10].iter().map(|r| r.loss_g).sum::<f64>();
+    let spread = rows.iter().map(|r| (r.loss_g * 10.0 - first_g).abs()).fold(0.0, f64::max);
+    assert!(spread > 0.1, "the generator loss never moved");
+}
+
+#[test]
+fn resuming_equals_training_straight() {
+    let (data, _) = cylinders(20, 2);
+    let mut straight = fresh(11);
+    train(&mut straight, &data, 6);
+    let mut first = fresh(11);
+    train(&mut first, &data, 3);
+    let ck = Checkpoint::from_bytes(&bytes(&first)).unwrap();
+    let mut resumed = Trainer::from_checkpoint(&ck, 11, &config(), gan::Device::Cpu).unwrap();
+    assert_eq!(resumed.iteration, 3);
+    train(&mut resumed, &data, 3);
+    assert_eq!(bytes(&resumed), bytes(&straight));
+}
+
+#[test]
+fn thread_count_changes_nothing() {
+    let (data, _) = cylinders(20, 3);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut t = fresh(5);
+            train(&mut t, &data, 3);
+            (bytes(&t), t.sample(10, 4, 9).unwrap())
+        })
+    };
+    let one = run(1);
+    let two = run(2);
+    assert!(one == two, "1 and 2 threads differ");
+}
+
+#[test]
+fn batch_larger_than_the_dataset_samples_with_replacement() {
+    let (data, _) = cylinders(3, 4);
+    let mut t = fresh(1);
+    let row = t.train_step(&data, &config()).unwrap();
+    assert!(row.loss_d.is_finite());
+}
+
+#[test]
+fn wrong_resolution_is_refused() {
+    let values = vec![0.0f32; 2 * 8 * 8 * 8];
+    let data = Dataset::from_densities(8, values).unwrap();
+    let err = fresh(1).train_step(&data, &config()).unwrap_err().to_string();
+    assert!(err.contains("8³") && err.contains("16³"), "{err}");
+}
+
+#[test]
+fn policy_gradient_moves_the_quality_the_requested_way() {
+    let (data, _) = cylinders(48, 5);
+    let mut base = fresh(3);
+    train(&mut base, &data, 20);
+    let ck = base.checkpoint().unwrap();
+    let occupancy = |_: u64, _: usize, v: &[f32]| {
+        v.iter().filter(|&&d| d > 0.5).count() as f64 / v.len() as f64
+    };
+    let sample_q = |t: &mut Trainer| {
+        let s = t.sample(64, 32, 77).unwrap();
+        s.chunks(RES * RES * RES).map(|g| occupancy(0, 0, g)).sum::<f64>() / 64.0
+    };
+    let mut plain = Trainer::from_checkpoint(&ck, 3, &config(), gan::Device::Cpu).unwrap();
+    train(&mut plain, &data, 15);
+    let mut up = Trainer::from_checkpoint(&ck, 3, &config(), gan::Device::Cpu).unwrap();
+    let mut down = Trainer::from_checkpoint(&ck, 3, &config(), gan::Device::Cpu).unwrap();
+    let mut logged = Vec::new();
+    for _ in 0..15 {
+        logged.push(up.pg_step(&data, &config(), Objective::Maximize, &occupancy).unwrap());
+        down.pg_step(&data, &config(), Objective::Minimize, &occupancy).unwrap();
+    }
+    let (q_plain, q_up, q_down) = (sample_q(&mut plain), sample_q(&mut up), sample_q(&mut down));
+    assert!(q_up > q_plain, "maximize: {q_up} vs plain {q_plain}");
+    assert!(q_down < q_plain, "minimize: {q_down} vs plain {q_plain}");
+    assert!(logged.iter().all(|r| r.quality_mean.is_some() && r.quality_std.is_some()));
+}
+
+#[test]
+fn weights_follow_the_spec() {
+    let w = gan::train::pg_weights(&[1.0, 2.0, 3.0], Objective::Minimize);
+    // z = (−1.22, 0, 1.22): 1 − z = (2.22, 1, −0.22) clipped to [0, 2].
+    assert_eq!(w, vec![2.0, 1.0, 0.0]);
+    let w = gan::train::pg_weights(&[1.0, 2.0, 4.0], Objective::Maximize);
+    let (mean, std) = (
+        7.0 / 3.0,
+        ((4.0 / 3.0f64).powi(2) + (1.0 / 3.0f64).powi(2) + (5.0 / 3.0f64).powi(2)) / 3.0,
+    );
+    let z: Vec<f64> = [1.0, 2.0, 4.0].iter().map(|q| (q - mean) / std.sqrt()).collect();
+    assert!(
+        (w[1] - (1.0 + z[1])).abs() < 1e-12
+            && w[0] == 0.0
+            && (w[2] - (1.0 + z[2]).min(2.0)).abs() < 1e-12,
+        "{w:?}"
+    );
+    assert_eq!(gan::train::pg_weights(&[4.0, 4.0], Objective::Minimize), vec![1.0, 1.0]);
+}
