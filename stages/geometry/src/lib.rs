@@ -2,8 +2,12 @@
 //! voxelization, Lewiner marching cubes, Laplacian smoothing, connected components and
 //! rendering. It stands on its own: no engine, no Arrow, no cache.
 
+pub mod components;
 pub mod grid;
+pub mod marching_cubes;
 pub mod mesh;
+pub mod remesh;
+pub mod smoothing;
 
 pub use grid::Grid;
 pub use mesh::Mesh;
