@@ -1,0 +1,8 @@
+//! Tests of the conv3d crate against a naive reference, finite differences and threads.
+
+mod determinism;
+mod forward;
+mod grad;
+mod naive;
+mod torch_fixture;
+mod util;
