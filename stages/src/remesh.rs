@@ -1,0 +1,193 @@
+//! The `remesh` stage kind: voxels to meshes by Lewiner-topology marching cubes at `level` with
+//! `pad` layers of zeros, then `smoothing_iterations` passes of trimesh-style Laplacian
+//! smoothing (see `geometry::remesh`). Occupancy grids are read as 0/1, densities as they are.
+//! Parallel over objects; an object whose grid has no crossing gives an empty mesh (a row with
+//! no vertices and no faces), not an error. Vertex coordinates are in voxel units of the input
+//! grid (voxel centers at integers).
+
+use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
+use geometry::remesh::{remesh, RemeshParams};
+use geometry::smoothing::LaplacianParams;
+use geometry::Mesh;
+use rayon::prelude::*;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::artifacts::voxels::Voxels;
+use crate::artifacts::{meshes, MESHES, VOXELS};
+
+/// The `remesh` kind.
+pub struct Remesh;
+
+/// The `with:` block of `remesh`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct RemeshStageParams {
+    /// Iso level: a corner is inside when its value exceeds it.
+    pub level: f32,
+    /// Layers of zeros added around the grid so that surfaces close (0 to 8).
+    pub pad: u32,
+    /// Laplacian smoothing passes after marching cubes (0: none).
+    pub smoothing_iterations: u32,
+    /// Smoothing diffusion speed λ, in (0, 1].
+    pub lamb: f32,
+    /// Restore the volume after every smoothing pass by scaling about the center of mass.
+    pub volume_constraint: bool,
+}
+
+impl Default for RemeshStageParams {
+    fn default() -> Self {
+        Self { level: 0.5, pad: 1, smoothing_iterations: 3, lamb: 0.5, volume_constraint: true }
+    }
+}
+
+impl RemeshStageParams {
+    /// The library parameters these stand for.
+    pub fn to_remesh(&self) -> RemeshParams {
+        RemeshParams {
+            level: self.level,
+            pad: self.pad as usize,
+            smoothing: LaplacianParams {
+                iterations: self.smoothing_iterations as usize,
+                lamb: self.lamb,
+                volume_constraint: self.volume_constraint,
+            },
+        }
+    }
+}
+
+impl StageKind for Remesh {
+    type Params = RemeshStageParams;
+    const KIND: &'static str = "remesh";
+    const VERSION: u32 = 1;
+    const DOC: &'static str =
+        "voxels to meshes: Lewiner marching cubes (scikit-image topology, outward winding) then Laplacian smoothing";
+    const INPUTS: &'static [Port] =
+        &[Port::new("voxels", VOXELS, "occupancy or density grids to turn into surfaces")];
+    const OUTPUTS: &'static [Port] =
+        &[Port::new("meshes", MESHES, "one mesh per grid, same ids, in voxel units")];
+
+    fn validate(p: &RemeshStageParams) -> Result<(), ParamError> {
+        if !p.level.is_finite() {
+            return Err(ParamError::new("level", format!("must be finite, got {}", p.level)));
+        }
+        if p.pad > 8 {
+            return Err(ParamError::new("pad", format!("must be at most 8, got {}", p.pad)));
+        }
+        if !(p.lamb > 0.0 && p.lamb <= 1.0) {
+            return Err(ParamError::new("lamb", format!("must be in (0, 1], got {}", p.lamb)));
+        }
+        if p.smoothing_iterations > 1000 {
+            return Err(ParamError::new(
+                "smoothing_iterations",
+                format!("must be at most 1000, got {}", p.smoothing_iterations),
+            ));
+        }
+        Ok(())
+    }
+
+    fn run(p: &RemeshStageParams, ctx: &Context) -> Result<Outputs, StageError> {
+        let voxels = Voxels::from_table(ctx.table("voxels")?).map_err(|e| e.at_port("voxels"))?;
+        let grids = voxels.into_density();
+        ctx.progress().set_total(grids.len() as u64);
+        let params = p.to_remesh();
+        let out: Vec<(u32, Mesh)> = grids
+            .par_iter()
+            .map(|(id, grid)| {
+                let mesh = remesh(grid, &params);
+                ctx.progress().advance(1);
+                (*id, mesh)
+            })
+            .collect();
+        Ok(Outputs::from([("meshes".to_string(), Artifact::Table(meshes::to_table(&out)))]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use engine::Stage;
+    use geometry::Grid;
+
+    fn run(
+        table: arrow::record_batch::RecordBatch,
+        params: serde_json::Value,
+    ) -> Result<Vec<(u32, Mesh)>, StageError> {
+        let registry = crate::registry();
+        let stage = registry.get("remesh").unwrap();
+        let resolved = stage.resolve(&params).unwrap();
+        let ctx = Context::for_test([("voxels".to_string(), Artifact::Table(table))], 1);
+        let out = stage.run(&resolved, &ctx)?;
+        match &out["meshes"] {
+            Artifact::Table(t) => Ok(meshes::from_table(t).unwrap()),
+            other => panic!("not a table: {other:?}"),
+        }
+    }
+
+    fn speckle(n: usize, seed: u64) -> Grid<bool> {
+        let mut g = Grid::new(n);
+        let mut s = seed;
+        for v in g.as_mut_slice() {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            *v = (s >> 33) % 4 == 0;
+        }
+        g
+    }
+
+    #[test]
+    fn occupancy_and_density_tables_give_the_same_meshes() {
+        let grids: Vec<(u32, Grid<bool>)> =
+            (0..4).map(|i| (10 + i, speckle(8, i as u64))).collect();
+        let occ = Voxels::Occupancy { resolution: 8, grids: grids.clone() };
+        let dens = Voxels::Density { resolution: 8, grids: occ.clone().into_density() };
+        let a = run(occ.to_table().unwrap(), serde_json::json!({})).unwrap();
+        let b = run(dens.to_table().unwrap(), serde_json::json!({})).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.iter().map(|(id, _)| *id).collect::<Vec<_>>(), vec![10, 11, 12, 13]);
+        // Without smoothing the stage is plain marching cubes.
+        let raw =
+            run(occ.to_table().unwrap(), serde_json::json!({ "smoothing_iterations": 0 })).unwrap();
+        let direct = geometry::marching_cubes::marching_cubes(&occ.into_density()[0].1, 0.5, 1);
+        assert_eq!(raw[0].1, direct);
+        assert_ne!(raw[0].1.vertices, a[0].1.vertices, "smoothing moved nothing");
+    }
+
+    #[test]
+    fn same_meshes_with_one_or_two_threads() {
+        let grids: Vec<(u32, Grid<bool>)> =
+            (0..6).map(|i| (i, speckle(10, 100 + i as u64))).collect();
+        let table = Voxels::Occupancy { resolution: 10, grids }.to_table().unwrap();
+        let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+        let one = pool(1).install(|| run(table.clone(), serde_json::json!({})).unwrap());
+        let two = pool(2).install(|| run(table.clone(), serde_json::json!({})).unwrap());
+        assert_eq!(one, two);
+    }
+
+    #[test]
+    fn empty_grids_give_empty_meshes() {
+        let table =
+            Voxels::Occupancy { resolution: 8, grids: vec![(3, Grid::new(8))] }.to_table().unwrap();
+        let out = run(table, serde_json::json!({})).unwrap();
+        assert_eq!(out, vec![(3, Mesh::default())]);
+        let none = Voxels::Density { resolution: 8, grids: vec![] }.to_table().unwrap();
+        assert!(run(none, serde_json::json!({})).unwrap().is_empty());
+    }
+
+    #[test]
+    fn wrong_schema_is_a_clear_error() {
+        let table = meshes::to_table(&[(0, Mesh::default())]);
+        let err = run(table, serde_json::json!({})).unwrap_err();
+        assert!(err.to_string().starts_with("input `voxels`:"), "{err}");
+    }
+
+    #[test]
+    fn parameters_are_range_checked() {
+        let registry = crate::registry();
+        let stage = registry.get("remesh").unwrap();
+        assert_eq!(stage.resolve(&serde_json::json!({ "lamb": 1.5 })).unwrap_err().path, "lamb");
+        assert_eq!(stage.resolve(&serde_json::json!({ "pad": 9 })).unwrap_err().path, "pad");
+        let defaults = stage.resolve(&serde_json::json!({})).unwrap();
+        assert_eq!(defaults["smoothing_iterations"], 3);
+        assert_eq!(defaults["volume_constraint"], true);
+    }
+}
