@@ -2,12 +2,18 @@
 //! lives in the crates beside this one (`geometry`, `grasp`, `gan`).
 
 pub mod artifacts;
+pub mod fonts;
+pub mod histogram;
+mod series;
+pub mod summary;
 
 use engine::Registry;
 
 /// Every stage kind, in one table. Adding a kind adds one line here.
 pub fn registry() -> Registry {
     let mut r = Registry::default();
+    r.register::<histogram::Histogram>();
+    r.register::<summary::Summary>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
     r

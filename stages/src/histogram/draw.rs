@@ -1,0 +1,280 @@
+//! Drawing the histogram figure with plotters, once for PNG (bitmap backend, encoded by the
+//! `png` crate with fixed settings) and once for SVG, from the same description.
+
+use plotters::coord::Shift;
+use plotters::element::DashedPathElement;
+use plotters::prelude::*;
+
+use super::{HistogramParams, SeriesHistogram};
+use crate::series::{Bins, Series};
+use engine::StageError;
+
+/// Series colors, in order (matplotlib's "tab10"); they repeat after ten series.
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+/// Fill opacity of the bars, so that overlapping series stay visible.
+const FILL_ALPHA: f64 = 0.35;
+
+struct Layer {
+    label: String,
+    mean_label: String,
+    color: RGBColor,
+    heights: Vec<f64>,
+    mean: f64,
+}
+
+/// Everything the figure shows, independent of the backend.
+pub(super) struct Figure {
+    title: String,
+    xlabel: String,
+    ylabel: &'static str,
+    width: u32,
+    height: u32,
+    bins: Bins,
+    layers: Vec<Layer>,
+}
+
+impl Figure {
+    pub fn new(
+        params: &HistogramParams,
+        bins: &Bins,
+        series: &[Series],
+        histograms: &[SeriesHistogram],
+    ) -> Self {
+        let layers = series
+            .iter()
+            .zip(histograms)
+            .enumerate()
+            .map(|(i, (s, h))| {
+                let name = params.labels.get(&s.name).unwrap_or(&s.name);
+                let mut label = format!("{name} (n = {}", s.values.len());
+                if s.nan_count > 0 {
+                    label.push_str(&format!(", {} NaN dropped", s.nan_count));
+                }
+                label.push(')');
+                Layer {
+                    label,
+                    mean_label: format!("{name} mean = {}", format_value(h.mean)),
+                    color: PALETTE[i % PALETTE.len()],
+                    heights: if params.density {
+                        h.density.clone()
+                    } else {
+                        h.counts.iter().map(|&c| c as f64).collect()
+                    },
+                    mean: h.mean,
+                }
+            })
+            .collect();
+        Self {
+            title: params.title.clone(),
+            xlabel: params.xlabel.clone(),
+            ylabel: if params.density { "density" } else { "count" },
+            width: params.width,
+            height: params.height,
+            bins: *bins,
+            layers,
+        }
+    }
+
+    /// The figure as PNG bytes (8-bit RGB, no timestamps or other varying chunks).
+    pub fn png(&self) -> Result<Vec<u8>, StageError> {
+        let (w, h) = (self.width, self.height);
+        let mut rgb = vec![0u8; w as usize * h as usize * 3];
+        {
+            let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+            self.draw(&root).map_err(|e| drawing_failed("PNG", e))?;
+            root.present().map_err(|e| drawing_failed("PNG", e))?;
+        }
+        let mut out = Vec::new();
+        let mut encoder = png::Encoder::new(&mut out, w, h);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        encoder.set_compression(png::Compression::Default);
+        encoder.set_filter(png::FilterType::Paeth);
+        let encoded = encoder.write_header().and_then(|mut writer| {
+            writer.write_image_data(&rgb)?;
+            writer.finish()
+        });
+        encoded.map_err(|e| StageError::failed(format!("encoding the PNG: {e}")))?;
+        Ok(out)
+    }
+
+    /// The figure as an SVG document.
+    pub fn svg(&self) -> Result<String, StageError> {
+        let mut out = String::new();
+        {
+            let root =
+                SVGBackend::with_string(&mut out, (self.width, self.height)).into_drawing_area();
+            self.draw(&root).map_err(|e| drawing_failed("SVG", e))?;
+            root.present().map_err(|e| drawing_failed("SVG", e))?;
+        }
+        Ok(out)
+    }
+
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+        crate::fonts::register();
+        // Sizes are for a 600-pixel-high figure and scale with the height.
+        let scale = f64::from(self.height) / 600.0;
+        let px = |v: f64| (v * scale).round().max(1.0);
+        let font = |size: f64| ("sans-serif", px(size));
+
+        root.fill(&WHITE)?;
+        let (lo, hi) = (self.bins.lo, self.bins.hi);
+        let top = self.layers.iter().flat_map(|l| l.heights.iter().copied()).fold(0.0, f64::max);
+        // Headroom above the tallest bar for the legend.
+        let y_max = if top > 0.0 { top * 1.25 } else { 1.0 };
+
+        let mut builder = ChartBuilder::on(root);
+        builder
+            .margin(px(16.0) as i32)
+            .x_label_area_size(px(52.0) as i32)
+            .y_label_area_size(px(76.0) as i32);
+        if !self.title.is_empty() {
+            builder.caption(&self.title, font(24.0));
+        }
+        let mut chart = builder.build_cartesian_2d(lo..hi, 0.0..y_max)?;
+
+        let x_ticks = |v: &f64| format_tick(*v, hi - lo);
+        let y_ticks = |v: &f64| format_tick(*v, y_max);
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .light_line_style(RGBColor(235, 235, 235))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .x_labels(8)
+            .y_labels(6)
+            .x_label_formatter(&x_ticks)
+            .y_label_formatter(&y_ticks)
+            .x_desc(self.xlabel.as_str())
+            .y_desc(self.ylabel)
+            .label_style(font(15.0))
+            .axis_desc_style(font(17.0))
+            .draw()?;
+
+        let stroke = px(2.0) as u32;
+        for layer in &self.layers {
+            let color = layer.color;
+            let bars = layer.heights.iter().enumerate().filter(|(_, h)| **h > 0.0).map(|(i, h)| {
+                let (a, b) = (self.bins.edge(i), self.bins.edge(i + 1));
+                Rectangle::new([(a, 0.0), (b, *h)], color.mix(FILL_ALPHA).filled())
+            });
+            let legend_box = px(7.0) as i32;
+            chart.draw_series(bars)?.label(layer.label.as_str()).legend(move |(x, y)| {
+                Rectangle::new(
+                    [(x, y - legend_box), (x + 3 * legend_box, y + legend_box)],
+                    color.mix(FILL_ALPHA * 1.6).filled(),
+                )
+            });
+            chart.draw_series(LineSeries::new(
+                self.outline(&layer.heights),
+                color.stroke_width(stroke),
+            ))?;
+        }
+        for layer in &self.layers {
+            if !(lo..=hi).contains(&layer.mean) {
+                continue;
+            }
+            let color = layer.color;
+            let style = color.stroke_width(stroke + 1);
+            let (dash, gap) = (px(9.0) as i32, px(5.0) as i32);
+            chart
+                .draw_series(DashedLineSeries::new(
+                    [(layer.mean, 0.0), (layer.mean, y_max)],
+                    dash,
+                    gap,
+                    style,
+                ))?
+                .label(layer.mean_label.as_str())
+                .legend(move |(x, y)| {
+                    DashedPathElement::new(
+                        [(x, y), (x + 3 * dash / 2, y)],
+                        dash / 2,
+                        gap / 2,
+                        style,
+                    )
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .margin(px(10.0) as i32)
+            .legend_area_size(px(34.0) as i32)
+            .label_font(font(15.0))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(160, 160, 160))
+            .draw()?;
+        Ok(())
+    }
+
+    /// The outline of a step histogram: up and down the bar edges, from 0 to 0.
+    fn outline(&self, heights: &[f64]) -> Vec<(f64, f64)> {
+        let mut points = Vec::with_capacity(2 * heights.len() + 2);
+        points.push((self.bins.lo, 0.0));
+        for (i, &h) in heights.iter().enumerate() {
+            points.push((self.bins.edge(i), h));
+            points.push((self.bins.edge(i + 1), h));
+        }
+        points.push((self.bins.hi, 0.0));
+        points
+    }
+}
+
+fn drawing_failed<E: std::error::Error + Send + Sync>(
+    what: &str,
+    error: DrawingAreaErrorKind<E>,
+) -> StageError {
+    StageError::failed(format!("drawing the {what} figure: {error}"))
+}
+
+/// A value for a legend: four significant digits, scientific notation when very small or large.
+pub(super) fn format_value(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let magnitude = v.abs().log10().floor();
+    if !(-4.0..5.0).contains(&magnitude) {
+        let s = format!("{v:.3e}");
+        let (mantissa, exponent) = s.split_once('e').unwrap_or((&s, "0"));
+        return format!("{}e{exponent}", trim_zeros(mantissa));
+    }
+    let decimals = (3.0 - magnitude).max(0.0) as usize;
+    trim_zeros(&format!("{v:.decimals$}")).to_string()
+}
+
+/// A tick label on an axis spanning `span`: as many decimals as the tick spacing needs,
+/// scientific notation for very fine ticks.
+pub(super) fn format_tick(v: f64, span: f64) -> String {
+    let step = span / 10.0;
+    let decimals = (-step.log10().floor()).max(0.0) as usize;
+    if v == 0.0 {
+        return "0".to_string();
+    }
+    if decimals > 5 {
+        let s = format!("{v:.2e}");
+        let (mantissa, exponent) = s.split_once('e').unwrap_or((&s, "0"));
+        return format!("{}e{exponent}", trim_zeros(mantissa));
+    }
+    format!("{v:.decimals$}")
+}
+
+fn trim_zeros(s: &str) -> &str {
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.')
+    } else {
+        s
+    }
+}
