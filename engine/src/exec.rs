@@ -1,0 +1,603 @@
+//! Execution: a coordinator that runs every ready stage concurrently on a rayon pool.
+//!
+//! The coordinator (the calling thread) keeps the state of every stage and hands ready stages
+//! to the pool (`--jobs` threads; stages use the same pool for their inner parallelism). A
+//! stage's key is computed when it becomes ready, from the digests its producers actually
+//! wrote, so an upstream re-run with identical bytes leaves it cached (early cutoff).
+//!
+//! Per key, a worker: looks for a complete entry (cached); else takes the cache's key lock,
+//! looks again (another process may just have finished it), loads and decodes its inputs,
+//! runs the stage, stores the output objects and writes the entry last, then points the
+//! stage's ref at the key. A corrupt input object (the cache removes it on read) sends the
+//! producing stage back to be recomputed. A failed stage stops only its dependents, which are
+//! `skipped`. After the stages, `outputs:` are copied out of the cache, atomically.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::io::Write;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::Path;
+use std::sync::mpsc::{channel, Sender};
+use std::sync::{Arc, Mutex};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use cache::{Cache, CacheError, Digest, Entry};
+
+use crate::artifact;
+use crate::event::{Event, Status, SummaryStage};
+use crate::fresh::{key_document, ref_name};
+use crate::plan::Plan;
+use crate::stage::{Context, ProgressSink};
+
+/// How to run.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Worker threads; 0 means the number of cores.
+    pub jobs: usize,
+    /// Stages recomputed even when cached.
+    pub force: BTreeSet<usize>,
+    /// When set, only these stages and what they depend on.
+    pub only: Option<BTreeSet<usize>>,
+}
+
+/// A run's result, as the summary event says it.
+#[derive(Clone, Debug)]
+pub struct RunReport {
+    /// Every selected stage ran or was cached and every output was written.
+    pub ok: bool,
+    pub stages: Vec<SummaryStage>,
+    /// Failed stages with their error chains.
+    pub failures: Vec<(String, Vec<String>)>,
+    /// `outputs:` that could not be written.
+    pub output_errors: Vec<String>,
+}
+
+/// Errors that stop a run (the cache itself failing); stage failures are in the report.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecError {
+    #[error(transparent)]
+    Cache(#[from] CacheError),
+    #[error("cannot start the worker threads")]
+    Pool(#[from] rayon::ThreadPoolBuildError),
+}
+
+/// How many times one stage is recomputed because its stored output was corrupt.
+const MAX_RECOMPUTE: usize = 3;
+
+enum Outcome {
+    Done {
+        key: Digest,
+        status: Status,
+        outputs: BTreeMap<String, Digest>,
+        started: f64,
+        finished: f64,
+    },
+    Failed {
+        key: Digest,
+        chain: Vec<String>,
+        started: f64,
+        finished: f64,
+    },
+    /// An input object was corrupt or missing: recompute `producer`.
+    BadInput {
+        producer: usize,
+        digest: Digest,
+        path: String,
+    },
+    Fatal(CacheError),
+}
+
+enum Msg {
+    Started { stage: usize, key: Digest, at: f64 },
+    Progress { stage: usize, done: u64, total: Option<u64> },
+    Text { stage: usize, text: String },
+    Finished { stage: usize, outcome: Outcome },
+}
+
+#[derive(Clone)]
+enum Slot {
+    Waiting,
+    Running,
+    Done { status: Status, key: Digest, outputs: BTreeMap<String, Digest>, seconds: f64 },
+    Failed { key: Digest },
+    Skipped,
+}
+
+/// Run `plan` against `cache`, reporting each event to `emit`. The last event is the summary.
+pub fn run(
+    plan: &Plan<'_>,
+    cache: &Cache,
+    options: &RunOptions,
+    emit: &mut dyn FnMut(&Event),
+) -> Result<RunReport, ExecError> {
+    let jobs = if options.jobs == 0 {
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)
+    } else {
+        options.jobs
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .thread_name(|i| format!("pipeline-{i}"))
+        .build()?;
+    let selected: BTreeSet<usize> = match &options.only {
+        Some(only) => plan.with_ancestors(only),
+        None => (0..plan.stages.len()).collect(),
+    };
+    let start = Instant::now();
+    let mut slots = vec![Slot::Waiting; plan.stages.len()];
+    let mut forced = options.force.clone();
+    let mut recomputed = vec![0usize; plan.stages.len()];
+    let mut failures = Vec::new();
+    let mut output_errors = Vec::new();
+    let mut fatal: Option<CacheError> = None;
+    let mut consumers: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); plan.stages.len()];
+    for (i, s) in plan.stages.iter().enumerate() {
+        for src in s.inputs.values() {
+            consumers[src.stage].insert(i);
+        }
+    }
+
+    let mut ready: VecDeque<usize> =
+        selected.iter().copied().filter(|&i| plan.dependencies(i).is_empty()).collect();
+    loop {
+        pool.in_place_scope(|scope| {
+            let (tx, rx) = channel::<Msg>();
+            let mut in_flight = 0usize;
+            loop {
+                while fatal.is_none() {
+                    let Some(i) = ready.pop_front() else { break };
+                    slots[i] = Slot::Running;
+                    let inputs = input_digests(plan, &slots, i);
+                    let tx = tx.clone();
+                    let force = forced.contains(&i);
+                    scope.spawn(move |_| {
+                        let outcome = run_one(plan, cache, i, inputs, force, start, &tx);
+                        let _ = tx.send(Msg::Finished { stage: i, outcome });
+                    });
+                    in_flight += 1;
+                }
+                if in_flight == 0 {
+                    break;
+                }
+                let Ok(msg) = rx.recv() else { break };
+                let name = |i: usize| plan.stages[i].name.clone();
+                let kind = |i: usize| plan.stages[i].kind.kind().to_string();
+                match msg {
+                    Msg::Started { stage, key, at } => {
+                        emit(&Event::Start { stage: name(stage), kind: kind(stage), key: key.to_string(), at })
+                    }
+                    Msg::Progress { stage, done, total } => emit(&Event::Progress { stage: name(stage), done, total }),
+                    Msg::Text { stage, text } => emit(&Event::Message { stage: name(stage), text }),
+                    Msg::Finished { stage, outcome } => {
+                        in_flight -= 1;
+                        match outcome {
+                            Outcome::Done { key, status, outputs, started, finished } => {
+                                emit(&Event::Finish {
+                                    stage: name(stage),
+                                    kind: kind(stage),
+                                    status,
+                                    key: key.to_string(),
+                                    seconds: finished - started,
+                                    started,
+                                    finished,
+                                    outputs: hex_map(&outputs),
+                                });
+                                slots[stage] = Slot::Done { status, key, outputs, seconds: finished - started };
+                                forced.remove(&stage);
+                                for &c in &consumers[stage] {
+                                    let deps_done = plan.dependencies(c).iter().all(|d| matches!(slots[*d], Slot::Done { .. }));
+                                    if selected.contains(&c) && matches!(slots[c], Slot::Waiting) && deps_done && !ready.contains(&c) {
+                                        ready.push_back(c);
+                                    }
+                                }
+                            }
+                            Outcome::Failed { key, chain, started, finished } => {
+                                emit(&Event::Failed {
+                                    stage: name(stage),
+                                    kind: kind(stage),
+                                    key: key.to_string(),
+                                    error: chain.join(": "),
+                                    chain: chain.clone(),
+                                    started,
+                                    finished,
+                                });
+                                failures.push((name(stage), chain));
+                                slots[stage] = Slot::Failed { key };
+                                skip_dependents(plan, stage, &consumers, &selected, &mut slots, emit);
+                            }
+                            Outcome::BadInput { producer, digest, path } => {
+                                emit(&Event::Corrupt { stage: name(producer), digest: digest.to_string(), path });
+                                slots[stage] = Slot::Waiting;
+                                if recomputed[producer] >= MAX_RECOMPUTE {
+                                    let chain = vec![format!("input object {digest} of stage `{}` stays corrupt after {MAX_RECOMPUTE} recomputations", name(producer))];
+                                    emit(&Event::Failed { stage: name(stage), kind: kind(stage), key: String::new(), error: chain.join(": "), chain: chain.clone(), started: 0.0, finished: 0.0 });
+                                    failures.push((name(stage), chain));
+                                    slots[stage] = Slot::Failed { key: Digest([0; 32]) };
+                                    skip_dependents(plan, stage, &consumers, &selected, &mut slots, emit);
+                                } else if !matches!(slots[producer], Slot::Running) {
+                                    recomputed[producer] += 1;
+                                    forced.insert(producer);
+                                    slots[producer] = Slot::Waiting;
+                                    ready.push_back(producer);
+                                }
+                            }
+                            Outcome::Fatal(e) => {
+                                slots[stage] = Slot::Waiting;
+                                fatal.get_or_insert(e);
+                            }
+                        }
+                    }
+                }
+            }
+        });
+        if let Some(e) = fatal.take() {
+            return Err(e.into());
+        }
+        // Write `outputs:`; a corrupt object sends its stage back to be recomputed.
+        let mut again = false;
+        output_errors.clear();
+        for out in &plan.outputs {
+            let Slot::Done { outputs, .. } = &slots[out.stage] else { continue };
+            let Some(digest) = outputs.get(&out.port).copied() else { continue };
+            let name = plan.stages[out.stage].name.clone();
+            match cache.get_object(&digest) {
+                Ok(bytes) => match write_output(&bytes, &out.ty, &out.path) {
+                    Ok(()) => emit(&Event::Output {
+                        stage: name,
+                        port: out.port.clone(),
+                        path: out.path.display().to_string(),
+                    }),
+                    Err(error) => {
+                        output_errors.push(format!(
+                            "output `{name}.{}` → `{}`: {error}",
+                            out.port,
+                            out.path.display()
+                        ));
+                        emit(&Event::OutputFailed {
+                            stage: name,
+                            port: out.port.clone(),
+                            path: out.path.display().to_string(),
+                            error,
+                        });
+                    }
+                },
+                Err(CacheError::Corrupt { digest, path })
+                    if recomputed[out.stage] < MAX_RECOMPUTE =>
+                {
+                    emit(&Event::Corrupt {
+                        stage: name,
+                        digest: digest.to_string(),
+                        path: path.display().to_string(),
+                    });
+                    recomputed[out.stage] += 1;
+                    forced.insert(out.stage);
+                    slots[out.stage] = Slot::Waiting;
+                    ready.push_back(out.stage);
+                    again = true;
+                }
+                Err(e) => return Err(e.into()),
+            }
+            if again {
+                break;
+            }
+        }
+        if !again {
+            break;
+        }
+    }
+
+    let stages: Vec<SummaryStage> = selected
+        .iter()
+        .map(|&i| {
+            let s = &plan.stages[i];
+            let (status, key, seconds, outputs) = match &slots[i] {
+                Slot::Done { status, key, outputs, seconds } => {
+                    (*status, Some(key.to_string()), *seconds, hex_map(outputs))
+                }
+                Slot::Failed { key } => {
+                    (Status::Failed, Some(key.to_string()), 0.0, BTreeMap::new())
+                }
+                Slot::Skipped | Slot::Waiting | Slot::Running => {
+                    (Status::Skipped, None, 0.0, BTreeMap::new())
+                }
+            };
+            SummaryStage {
+                name: s.name.clone(),
+                kind: s.kind.kind().to_string(),
+                status,
+                key,
+                seconds,
+                outputs,
+            }
+        })
+        .collect();
+    let ok = failures.is_empty()
+        && output_errors.is_empty()
+        && stages.iter().all(|s| matches!(s.status, Status::Ran | Status::Cached));
+    emit(&Event::Summary { ok, stages: stages.clone() });
+    Ok(RunReport { ok, stages, failures, output_errors })
+}
+
+fn hex_map(m: &BTreeMap<String, Digest>) -> BTreeMap<String, String> {
+    m.iter().map(|(k, v)| (k.clone(), v.to_string())).collect()
+}
+
+fn skip_dependents(
+    plan: &Plan<'_>,
+    failed: usize,
+    consumers: &[BTreeSet<usize>],
+    selected: &BTreeSet<usize>,
+    slots: &mut [Slot],
+    emit: &mut dyn FnMut(&Event),
+) {
+    let because = plan.stages[failed].name.clone();
+    let mut todo: Vec<usize> = consumers[failed].iter().copied().collect();
+    while let Some(c) = todo.pop() {
+        if !selected.contains(&c) || !matches!(slots[c], Slot::Waiting) {
+            continue;
+        }
+        slots[c] = Slot::Skipped;
+        emit(&Event::Skipped {
+            stage: plan.stages[c].name.clone(),
+            kind: plan.stages[c].kind.kind().to_string(),
+            because: format!("{because} failed"),
+        });
+        todo.extend(consumers[c].iter().copied());
+    }
+}
+
+/// Input port → digest, from the producers' finished slots.
+fn input_digests(plan: &Plan<'_>, slots: &[Slot], stage: usize) -> BTreeMap<String, Digest> {
+    plan.stages[stage]
+        .inputs
+        .iter()
+        .filter_map(|(port, src)| match &slots[src.stage] {
+            Slot::Done { outputs, .. } => outputs.get(&src.port).map(|d| (port.clone(), *d)),
+            _ => None,
+        })
+        .collect()
+}
+
+fn now_unix() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0)
+}
+
+/// The whole error chain of `e`, outermost first.
+pub fn error_chain(e: &(dyn std::error::Error + 'static)) -> Vec<String> {
+    let mut chain = vec![e.to_string()];
+    let mut source = e.source();
+    while let Some(s) = source {
+        let text = s.to_string();
+        if chain.last() != Some(&text) {
+            chain.push(text);
+        }
+        source = s.source();
+    }
+    chain
+}
+
+fn run_one(
+    plan: &Plan<'_>,
+    cache: &Cache,
+    i: usize,
+    inputs: BTreeMap<String, Digest>,
+    force: bool,
+    start: Instant,
+    tx: &Sender<Msg>,
+) -> Outcome {
+    let stage = &plan.stages[i];
+    let doc = key_document(stage, inputs.iter().map(|(k, v)| (k.clone(), v.to_string())).collect());
+    let key = doc.key();
+    let t0 = start.elapsed().as_secs_f64();
+    let cached = |started: f64| -> Result<Option<Outcome>, CacheError> {
+        if force {
+            return Ok(None);
+        }
+        match cache.get_entry(&key)? {
+            Some(entry) if cache.has_outputs(&entry) => {
+                cache.put_ref(&ref_name(plan, i), &key)?;
+                let finished = start.elapsed().as_secs_f64();
+                Ok(Some(Outcome::Done {
+                    key,
+                    status: Status::Cached,
+                    outputs: entry.outputs,
+                    started,
+                    finished,
+                }))
+            }
+            _ => Ok(None),
+        }
+    };
+    let attempt = || -> Result<Outcome, CacheError> {
+        if let Some(done) = cached(t0)? {
+            return Ok(done);
+        }
+        let _lock = cache.lock_key(&key)?;
+        if let Some(done) = cached(t0)? {
+            return Ok(done);
+        }
+        let started = start.elapsed().as_secs_f64();
+        let _ = tx.send(Msg::Started { stage: i, key, at: started });
+        let failed = |chain: Vec<String>| Outcome::Failed {
+            key,
+            chain,
+            started,
+            finished: start.elapsed().as_secs_f64(),
+        };
+
+        let mut artifacts = BTreeMap::new();
+        for (port, src) in &stage.inputs {
+            let Some(digest) = inputs.get(port).copied() else {
+                return Ok(failed(vec![format!(
+                    "input `{port}` has no digest: this is a bug in pipeline"
+                )]));
+            };
+            let bytes = match cache.get_object(&digest) {
+                Ok(b) => b,
+                Err(CacheError::Corrupt { digest, path })
+                | Err(CacheError::MissingObject { digest, path }) => {
+                    return Ok(Outcome::BadInput {
+                        producer: src.stage,
+                        digest,
+                        path: path.display().to_string(),
+                    })
+                }
+                Err(e) => return Err(e),
+            };
+            let Some(ty) = plan.output_type(src.stage, &src.port) else {
+                return Ok(failed(vec![format!(
+                    "input `{port}` has no type: this is a bug in pipeline"
+                )]));
+            };
+            match artifact::decode(bytes, &ty) {
+                Ok(a) => {
+                    artifacts.insert(port.clone(), Arc::new(a));
+                }
+                Err(e) => {
+                    let mut chain = vec![format!("input `{port}` (object {digest})")];
+                    chain.extend(error_chain(&e));
+                    return Ok(failed(chain));
+                }
+            }
+        }
+        let scratch = match tempfile::Builder::new().prefix("pipeline-scratch-").tempdir() {
+            Ok(d) => d,
+            Err(e) => {
+                return Ok(failed(vec![
+                    "cannot create a scratch directory".to_string(),
+                    e.to_string(),
+                ]))
+            }
+        };
+        let progress = Arc::new(Progress::new(i, tx.clone()));
+        let ctx = Context::new(artifacts, stage.seed, progress, scratch.path().to_path_buf());
+        let result = catch_unwind(AssertUnwindSafe(|| stage.kind.run(&stage.params, &ctx)));
+        let outputs = match result {
+            Ok(Ok(outputs)) => outputs,
+            Ok(Err(e)) => return Ok(failed(error_chain(&e))),
+            Err(panic) => {
+                let text = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "unknown panic".to_string());
+                return Ok(failed(vec![format!(
+                    "the stage panicked: {text} (this is a bug in pipeline)"
+                )]));
+            }
+        };
+        let mut digests = BTreeMap::new();
+        for port in stage.kind.outputs() {
+            let Some(a) = outputs.get(port.name) else {
+                return Ok(failed(vec![format!(
+                    "the stage returned no output `{}` (this is a bug in the stage kind)",
+                    port.name
+                )]));
+            };
+            let bytes = match artifact::encode(a, &port.ty) {
+                Ok(b) => b,
+                Err(e) => {
+                    let mut chain = vec![format!("output `{}`", port.name)];
+                    chain.extend(error_chain(&e));
+                    return Ok(failed(chain));
+                }
+            };
+            digests.insert(port.name.to_string(), cache.put_object(&bytes)?);
+        }
+        if let Some(extra) =
+            outputs.keys().find(|k| !stage.kind.outputs().iter().any(|p| p.name == k.as_str()))
+        {
+            return Ok(failed(vec![format!("the stage returned an undeclared output `{extra}` (this is a bug in the stage kind)")]));
+        }
+        let finished = start.elapsed().as_secs_f64();
+        let entry = Entry {
+            key_document: doc.to_value(),
+            outputs: digests.clone(),
+            seconds: finished - started,
+            finished_unix: now_unix(),
+            versions: BTreeMap::from([
+                ("pipeline".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+                (format!("kind:{}", stage.kind.kind()), stage.kind.version().to_string()),
+            ]),
+        };
+        cache.put_entry(&key, &entry)?;
+        cache.put_ref(&ref_name(plan, i), &key)?;
+        Ok(Outcome::Done { key, status: Status::Ran, outputs: digests, started, finished })
+    };
+    attempt().unwrap_or_else(Outcome::Fatal)
+}
+
+/// Write `bytes` (an artifact of type `ty`) to `path` atomically: CSV when a table goes to a
+/// `.csv` path, the stored bytes otherwise.
+pub fn write_output(bytes: &[u8], ty: &crate::ArtifactType, path: &Path) -> Result<(), String> {
+    let csv = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+    let data = if csv && ty.form == crate::Form::Table {
+        let (batch, _) =
+            artifact::parquet_to_table(bytes.to_vec()).map_err(|e| error_chain(&e).join(": "))?;
+        artifact::table_to_csv(&batch).map_err(|e| error_chain(&e).join(": "))?
+    } else {
+        bytes.to_vec()
+    };
+    write_atomic(path, &data).map_err(|e| e.to_string())
+}
+
+/// Write to a temporary file beside `path`, flush, rename.
+pub fn write_atomic(path: &Path, data: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&dir)?;
+    let mut tmp = tempfile::Builder::new().prefix(".pipeline-").tempfile_in(&dir)?;
+    tmp.write_all(data)?;
+    tmp.as_file().sync_all()?;
+    tmp.persist(path).map_err(|e| e.error)?;
+    Ok(())
+}
+
+/// Forwards a stage's progress to the coordinator, at most every 50 ms per stage.
+struct Progress {
+    stage: usize,
+    tx: Mutex<Sender<Msg>>,
+    state: Mutex<(u64, Option<u64>, Option<Instant>)>,
+}
+
+impl Progress {
+    fn new(stage: usize, tx: Sender<Msg>) -> Self {
+        Self { stage, tx: Mutex::new(tx), state: Mutex::new((0, None, None)) }
+    }
+
+    fn send(&self, msg: Msg) {
+        if let Ok(tx) = self.tx.lock() {
+            let _ = tx.send(msg);
+        }
+    }
+
+    fn report(&self, force: bool) {
+        let Ok(mut s) = self.state.lock() else { return };
+        let due = force || s.2.is_none_or(|t| t.elapsed().as_millis() >= 50) || Some(s.0) == s.1;
+        if due {
+            s.2 = Some(Instant::now());
+            let (done, total) = (s.0, s.1);
+            drop(s);
+            self.send(Msg::Progress { stage: self.stage, done, total });
+        }
+    }
+}
+
+impl ProgressSink for Progress {
+    fn set_total(&self, total: u64) {
+        if let Ok(mut s) = self.state.lock() {
+            s.1 = Some(total);
+        }
+        self.report(true);
+    }
+    fn advance(&self, delta: u64) {
+        if let Ok(mut s) = self.state.lock() {
+            s.0 += delta;
+        }
+        self.report(false);
+    }
+    fn message(&self, text: &str) {
+        self.send(Msg::Text { stage: self.stage, text: text.to_string() });
+    }
+}
