@@ -382,10 +382,16 @@ impl<'a, const D: usize> Builder<'a, D> {
                 if omit == apex {
                     continue;
                 }
-                let mut key: Vec<u16> =
-                    (0..D).filter(|&k| k != omit && k != apex).map(|k| vertices[k]).collect();
-                key.sort_unstable();
-                let packed = key.iter().fold(0u128, |acc, &x| (acc << 16) | x as u128);
+                let mut key = [0u16; 8];
+                let mut len = 0;
+                for (k, &x) in vertices.iter().enumerate() {
+                    if k != omit && k != apex {
+                        key[len] = x;
+                        len += 1;
+                    }
+                }
+                key[..len].sort_unstable();
+                let packed = key[..len].iter().fold(0u128, |acc, &x| (acc << 16) | x as u128);
                 ridges.push((packed, id, omit));
             }
         }

@@ -118,6 +118,11 @@ impl Object {
         self.center + p / self.scale
     }
 
+    /// Map a point of the input mesh's frame into the prepared frame.
+    pub fn to_object_frame(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        (p - self.center) * self.scale
+    }
+
     /// Metres per input unit.
     pub fn scale(&self) -> f64 {
         self.scale

@@ -124,3 +124,45 @@ fn inward_winding_and_stray_degenerate_triangles_are_tolerated() {
     let q = evaluate_object(&sliver, &params, 9, 0);
     assert_eq!(q, reference);
 }
+
+/// A 32³ occupancy grid of the voxels whose centers satisfy `inside` (coordinates relative to
+/// the grid center), through the pipeline's `remesh` (marching cubes at 0.5, smoothing).
+fn remeshed(inside: impl Fn(f32, f32, f32) -> bool) -> Mesh {
+    use geometry::remesh::{remesh, RemeshParams};
+    let n = 32;
+    let mut data = vec![0.0f32; n * n * n];
+    for z in 0..n {
+        for y in 0..n {
+            for x in 0..n {
+                let c = |i: usize| i as f32 - 15.5;
+                if inside(c(x), c(y), c(z)) {
+                    data[x + n * (y + n * z)] = 1.0;
+                }
+            }
+        }
+    }
+    remesh(&geometry::Grid::from_vec(n, data).unwrap(), &RemeshParams::default())
+}
+
+#[test]
+fn remeshed_voxel_spheres_and_cubes_have_dexnet_magnitudes() {
+    let params = GraspParams::default();
+    let meshes = [
+        remeshed(|x, y, z| (x * x + y * y + z * z).sqrt() <= 10.0),
+        remeshed(|x, y, z| (x * x + y * y + z * z).sqrt() <= 13.0),
+        remeshed(|x, y, z| x.abs().max(y.abs()).max(z.abs()) <= 10.0),
+        remeshed(|x, y, z| x.abs().max(y.abs()).max(z.abs()) <= 12.0),
+    ];
+    let (mut zeros, mut total, mut sum) = (0, 0, 0.0);
+    for (id, mesh) in meshes.iter().enumerate() {
+        let q = evaluate_object(mesh, &params, 7, id as u32);
+        assert_eq!(q.reason, None, "object {id}");
+        assert!(q.grasps >= 5, "object {id}: {} grasps", q.grasps);
+        zeros += q.grasp_rows.iter().map(|g| g.zero_samples).sum::<u32>();
+        total += q.grasps as u32 * params.samples;
+        sum += q.score;
+    }
+    let mean = sum / meshes.len() as f64;
+    assert!((0.0005..=0.0015).contains(&mean), "mean robust quality {mean}");
+    assert!(zeros as f64 / total as f64 > 0.5, "zero fraction {}", zeros as f64 / total as f64);
+}
