@@ -42,7 +42,20 @@ fn seeded(dims: &[usize], seed: u64) -> candle_core::Result<Tensor> {
     Tensor::from_vec(data, dims, &Device::Cpu)
 }
 
-fn time_layer(l: &Layer, reps: usize) -> candle_core::Result<(f64, f64)> {
+/// CPU time of the whole process (all threads) in seconds, from `/proc/self/stat` (Linux;
+/// clock ticks of 10 ms). On a loaded machine CPU-seconds compare better than wall time.
+fn process_cpu_s() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // After the parenthesized command name come state, ppid, … ; utime and stime are the
+    // 12th and 13th of those (fields 14 and 15 of proc(5)).
+    let rest = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+    (tick(11) + tick(12)) / 100.0
+}
+
+/// Median forward wall time, forward+backward wall time and forward+backward CPU time.
+fn time_layer(l: &Layer, reps: usize) -> candle_core::Result<(f64, f64, f64)> {
     let k = 4;
     let x = Var::from_tensor(&seeded(&[l.batch, l.cin, l.size, l.size, l.size], 1)?)?;
     let wdims = if l.transpose { [l.cin, l.cout, k, k, k] } else { [l.cout, l.cin, k, k, k] };
@@ -51,7 +64,9 @@ fn time_layer(l: &Layer, reps: usize) -> candle_core::Result<(f64, f64)> {
     let g = seeded(&[l.batch, l.cout, out_size, out_size, out_size], 3)?;
     let mut fwd = Vec::new();
     let mut total = Vec::new();
+    let mut cpu = Vec::new();
     for _ in 0..reps + 1 {
+        let c0 = process_cpu_s();
         let t0 = Instant::now();
         let y = if l.transpose {
             let p = ConvTranspose3dParams { stride: 2, padding: 1, output_padding: 0 };
@@ -62,6 +77,7 @@ fn time_layer(l: &Layer, reps: usize) -> candle_core::Result<(f64, f64)> {
         let t1 = Instant::now();
         let grads = y.mul(&g)?.sum_all()?.backward()?;
         let t2 = Instant::now();
+        cpu.push(process_cpu_s() - c0);
         assert!(grads.get(x.as_tensor()).is_some() && grads.get(w.as_tensor()).is_some());
         fwd.push((t1 - t0).as_secs_f64());
         total.push((t2 - t0).as_secs_f64());
@@ -72,7 +88,7 @@ fn time_layer(l: &Layer, reps: usize) -> candle_core::Result<(f64, f64)> {
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
-    Ok((median(&mut fwd), median(&mut total)))
+    Ok((median(&mut fwd), median(&mut total), median(&mut cpu)))
 }
 
 fn main() -> candle_core::Result<()> {
@@ -89,12 +105,12 @@ fn main() -> candle_core::Result<()> {
         .map_err(candle_core::Error::wrap)?;
     let _ = DType::F32;
     for l in LAYERS.iter().take(if paper_only { 2 } else { LAYERS.len() }) {
-        let (fwd, total) = time_layer(l, reps)?;
+        let (fwd, total, cpu) = time_layer(l, reps)?;
         println!(
             "{}",
             serde_json::json!({
                 "impl": "conv3d-rs", "layer": l.name, "threads": threads, "batch": l.batch,
-                "forward_s": fwd, "forward_backward_s": total,
+                "forward_s": fwd, "forward_backward_s": total, "forward_backward_cpu_s": cpu,
             })
         );
     }

@@ -35,10 +35,11 @@ def main():
         w = ((torch.rand(*wshape) - 0.5) * 0.02).requires_grad_()
         osz = size * 2 if transpose else size // 2
         g = torch.rand(n, cout, osz, osz, osz) - 0.5
-        fwd, total = [], []
+        fwd, total, cpu = [], [], []
         for _ in range(a.reps + 1):
             x.grad = None
             w.grad = None
+            c0 = time.process_time()
             t0 = time.perf_counter()
             if transpose:
                 y = F.conv_transpose3d(x, w, stride=2, padding=1)
@@ -47,12 +48,14 @@ def main():
             t1 = time.perf_counter()
             (y * g).sum().backward()
             t2 = time.perf_counter()
+            cpu.append(time.process_time() - c0)
             fwd.append(t1 - t0)
             total.append(t2 - t0)
-        fwd, total = sorted(fwd[1:]), sorted(total[1:])
+        fwd, total, cpu = sorted(fwd[1:]), sorted(total[1:]), sorted(cpu[1:])
         print(json.dumps({
             "impl": "torch-" + torch.__version__, "layer": name, "threads": a.threads, "batch": n,
             "forward_s": fwd[len(fwd) // 2], "forward_backward_s": total[len(total) // 2],
+            "forward_backward_cpu_s": cpu[len(cpu) // 2],
         }), flush=True)
 
 

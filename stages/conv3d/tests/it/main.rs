@@ -1,5 +1,6 @@
 //! Tests of the conv3d crate against a naive reference, finite differences and threads.
 
+mod blocks;
 mod determinism;
 mod forward;
 mod grad;
