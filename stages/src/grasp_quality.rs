@@ -86,7 +86,7 @@ pub fn scores_table(results: &[ObjectQuality]) -> arrow::record_batch::RecordBat
 #[cfg(test)]
 mod tests {
     use super::*;
-    use arrow::array::AsArray;
+    use arrow::array::{Array, AsArray};
     use arrow::datatypes::{Float64Type, UInt32Type};
     use geometry::Mesh;
     use grasp::shapes::icosphere;
