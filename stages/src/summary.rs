@@ -10,7 +10,7 @@
 //! - `mode`: for an integer-valued series (every score a whole number, such as component counts)
 //!   the most frequent value, the smallest on ties; otherwise the center of the most populated
 //!   of `mode_bins` equal-width bins spanning `[min, max]` (numpy's binning, see `series`), the
-//!   lowest such bin on ties.
+//!   lowest such bin on ties; for a constant series, its value.
 //! - `shift_std`: (mean − mean_ref) / std_ref for the series named by `reference`; null without a
 //!   reference, or when the reference's std is null or zero.
 
@@ -129,7 +129,9 @@ impl Stats {
         let median =
             if n % 2 == 1 { sorted[n / 2] } else { 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]) };
         let (min, max) = (sorted[0], sorted[n - 1]);
-        let mode = if sorted.iter().all(|v| v.fract() == 0.0) {
+        let mode = if min == max {
+            min
+        } else if sorted.iter().all(|v| v.fract() == 0.0) {
             most_frequent(&sorted)
         } else {
             let bins = Bins::spanning(min, max, mode_bins);
