@@ -38,7 +38,14 @@ impl Activation {
     fn apply(self, v: f32) -> f32 {
         match self {
             Activation::Identity => v,
-            Activation::Relu => v.max(0.0),
+            // Not `v.max(0.0)`, which turns NaN into 0 and would hide a diverged run.
+            Activation::Relu => {
+                if v <= 0.0 {
+                    0.0
+                } else {
+                    v
+                }
+            }
             Activation::LeakyRelu => {
                 if v > 0.0 {
                     v

@@ -180,3 +180,45 @@ fn weights_follow_the_spec() {
     );
     assert_eq!(gan::train::pg_weights(&[4.0, 4.0], Objective::Minimize), vec![1.0, 1.0]);
 }
+
+#[test]
+fn checkpoint_holds_the_documented_tensors() {
+    let (data, _) = cylinders(8, 6);
+    let mut t = fresh(2);
+    train(&mut t, &data, 1);
+    let bytes = bytes(&t);
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut want: Vec<(String, Vec<usize>)> = tiny().tensor_shapes();
+    let learned: Vec<(String, Vec<usize>)> = want
+        .iter()
+        .filter(|(n, _)| !n.ends_with("running_mean") && !n.ends_with("running_var"))
+        .cloned()
+        .collect();
+    for (n, s) in learned {
+        want.push((format!("adam.m.{n}"), s.clone()));
+        want.push((format!("adam.v.{n}"), s));
+    }
+    want.sort();
+    let mut got: Vec<(String, Vec<usize>)> =
+        st.tensors().into_iter().map(|(n, v)| (n, v.shape().to_vec())).collect();
+    got.sort();
+    assert_eq!(got, want);
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = meta.metadata().clone().unwrap();
+    assert_eq!(meta["iteration"], "1");
+    assert_eq!(meta["format"], gan::checkpoint::FORMAT);
+    let arch: Architecture = serde_json::from_str(&meta["architecture"]).unwrap();
+    assert_eq!(arch, tiny());
+}
+
+#[test]
+fn non_finite_losses_stop_with_the_iteration() {
+    let (data, _) = cylinders(8, 7);
+    let mut t = fresh(2);
+    train(&mut t, &data, 2);
+    let (_, w) = &t.generator.vars[0];
+    w.set(&(w.as_tensor() * f64::NAN).unwrap()).unwrap();
+    let err = t.train_step(&data, &config()).unwrap_err();
+    assert!(matches!(err, gan::GanError::NonFinite { iteration: 3, .. }), "{err}");
+    assert!(err.to_string().contains("iteration 3"), "{err}");
+}

@@ -1,0 +1,286 @@
+//! The `train_gan` stage kind: 3D-DCGAN training on a voxels table, from scratch or resumed
+//! from a checkpoint (the spec's "Training"), plus the helpers that `pg_finetune` and `sample`
+//! share with it (device choice, dataset conversion, checkpoint reading).
+//!
+//! A batch larger than the dataset is drawn with replacement; otherwise a batch holds distinct
+//! objects. Resuming with `iterations: N` runs N more iterations; the checkpoint's
+//! architecture must equal the one the parameters describe.
+
+use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
+use gan::{Architecture, Checkpoint, Dataset, LogRow, TrainConfig, Trainer};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::artifacts::log::log_table;
+use crate::artifacts::voxels::{pack_bits, Voxels};
+use crate::artifacts::{CHECKPOINT, LOG, VOXELS};
+
+/// The `train_gan` kind.
+pub struct TrainGan;
+
+/// Where the networks run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceKind {
+    #[default]
+    Cpu,
+    /// candle's CUDA backend (GPU 0); needs the `cuda` cargo feature.
+    Cuda,
+}
+
+impl DeviceKind {
+    pub(crate) fn validate(self, path: &str) -> Result<(), ParamError> {
+        if self == DeviceKind::Cuda && !cfg!(feature = "cuda") {
+            return Err(ParamError::new(path, "device `cuda` needs a build with the `cuda` feature"));
+        }
+        Ok(())
+    }
+
+    pub(crate) fn device(self) -> Result<gan::Device, StageError> {
+        match self {
+            DeviceKind::Cpu => Ok(gan::Device::Cpu),
+            DeviceKind::Cuda => gan::Device::new_cuda(0).map_err(StageError::other),
+        }
+    }
+}
+
+/// The `with:` block of `train_gan`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainGanParams {
+    /// Training iterations (more iterations when resuming).
+    pub iterations: u64,
+    /// Objects per batch (at least 2: minibatch discrimination needs pairs).
+    pub batch_size: usize,
+    /// Adam learning rate of the generator (β₁ = 0.5).
+    pub lr_g: f64,
+    /// Adam learning rate of the discriminator.
+    pub lr_d: f64,
+    /// The discriminator updates only while its accuracy on the batch is below this.
+    pub d_accuracy_gate: f64,
+    /// Size of the noise vector.
+    pub z_dim: usize,
+    /// Generator widths, log2(resolution/4) entries (the resolution is the data's).
+    pub g_widths: Vec<usize>,
+    /// Discriminator widths, log2(resolution/4) entries.
+    pub d_widths: Vec<usize>,
+    /// Minibatch-discrimination kernels B.
+    pub mbd_kernels: usize,
+    /// Minibatch-discrimination dimension per kernel C.
+    pub mbd_kernel_dim: usize,
+    /// Batch norm after the discriminator's first convolution.
+    pub d_first_batch_norm: bool,
+    /// `cpu` or `cuda`.
+    pub device: DeviceKind,
+}
+
+impl Default for TrainGanParams {
+    fn default() -> Self {
+        let a = Architecture::paper();
+        let c = TrainConfig::default();
+        Self {
+            iterations: 2000,
+            batch_size: c.batch_size,
+            lr_g: c.lr_g,
+            lr_d: c.lr_d,
+            d_accuracy_gate: c.d_accuracy_gate,
+            z_dim: a.z_dim,
+            g_widths: a.g_widths,
+            d_widths: a.d_widths,
+            mbd_kernels: a.mbd_kernels,
+            mbd_kernel_dim: a.mbd_kernel_dim,
+            d_first_batch_norm: a.d_first_batch_norm,
+            device: DeviceKind::Cpu,
+        }
+    }
+}
+
+impl TrainGanParams {
+    pub fn architecture(&self, resolution: usize) -> Architecture {
+        Architecture {
+            resolution,
+            z_dim: self.z_dim,
+            g_widths: self.g_widths.clone(),
+            d_widths: self.d_widths.clone(),
+            mbd_kernels: self.mbd_kernels,
+            mbd_kernel_dim: self.mbd_kernel_dim,
+            d_first_batch_norm: self.d_first_batch_norm,
+        }
+    }
+
+    fn config(&self) -> TrainConfig {
+        TrainConfig {
+            batch_size: self.batch_size,
+            lr_g: self.lr_g,
+            lr_d: self.lr_d,
+            d_accuracy_gate: self.d_accuracy_gate,
+            ..TrainConfig::default()
+        }
+    }
+}
+
+/// Checks shared by the training kinds.
+pub(crate) fn validate_optimizer(batch_size: usize, lr_g: f64, lr_d: f64, gate: f64) -> Result<(), ParamError> {
+    if batch_size < 2 {
+        return Err(ParamError::new("batch_size", "must be at least 2 (minibatch discrimination needs pairs)"));
+    }
+    for (name, lr) in [("lr_g", lr_g), ("lr_d", lr_d)] {
+        if !(lr.is_finite() && lr > 0.0) {
+            return Err(ParamError::new(name, "must be a positive number"));
+        }
+    }
+    if !(0.0..=1.0).contains(&gate) {
+        return Err(ParamError::new("d_accuracy_gate", "must lie in [0, 1]"));
+    }
+    Ok(())
+}
+
+/// The voxels at `port` as a training set.
+pub(crate) fn dataset(ctx: &Context, port: &str) -> Result<Dataset, StageError> {
+    let voxels = Voxels::from_table(ctx.table(port)?).map_err(|e| e.at_port(port))?;
+    if voxels.is_empty() {
+        return Err(StageError::bad_input(port, "the dataset is empty"));
+    }
+    let n = voxels.resolution();
+    let bad = |e: gan::GanError| StageError::bad_input(port, e.to_string());
+    match voxels {
+        Voxels::Occupancy { grids, .. } => {
+            let per = (n * n * n).div_ceil(8);
+            let mut bytes = vec![0u8; per * grids.len()];
+            for ((_, g), out) in grids.iter().zip(bytes.chunks_mut(per)) {
+                pack_bits(g.as_slice(), out);
+            }
+            Dataset::from_bits(n, bytes).map_err(bad)
+        }
+        Voxels::Density { grids, .. } => {
+            let mut values = Vec::with_capacity(grids.len() * n * n * n);
+            for (_, g) in &grids {
+                values.extend_from_slice(g.as_slice());
+            }
+            Dataset::from_densities(n, values).map_err(bad)
+        }
+    }
+}
+
+/// The checkpoint at `port`.
+pub(crate) fn read_checkpoint(bytes: &[u8], port: &str) -> Result<Checkpoint, StageError> {
+    Checkpoint::from_bytes(bytes).map_err(|e| StageError::bad_input(port, e.to_string()))
+}
+
+pub(crate) fn check_resolution(ck: &Architecture, data: &Dataset) -> Result<(), StageError> {
+    if ck.resolution != data.resolution() {
+        return Err(StageError::bad_input(
+            "data",
+            format!("the voxels are {}³ but the model is {}³", data.resolution(), ck.resolution),
+        ));
+    }
+    Ok(())
+}
+
+/// Run `iterations` steps with progress, then the checkpoint and log outputs.
+pub(crate) fn drive(
+    trainer: &mut Trainer,
+    iterations: u64,
+    ctx: &Context,
+    with_quality_std: bool,
+    mut step: impl FnMut(&mut Trainer) -> gan::Result<LogRow>,
+) -> Result<Outputs, StageError> {
+    ctx.progress().set_total(iterations);
+    let mut rows = Vec::with_capacity(iterations as usize);
+    for _ in 0..iterations {
+        let row = step(trainer).map_err(StageError::other)?;
+        let mut text = format!(
+            "it {} loss_d {:.4} loss_g {:.4} d_real {:.3} d_fake {:.3}",
+            row.iteration, row.loss_d, row.loss_g, row.d_real, row.d_fake
+        );
+        if let Some(q) = row.quality_mean {
+            text.push_str(&format!(" quality {q:.4}"));
+        }
+        ctx.progress().message(&text);
+        ctx.progress().advance(1);
+        rows.push(row);
+    }
+    let bytes = trainer.checkpoint().and_then(|c| c.to_bytes()).map_err(StageError::other)?;
+    let log = log_table(&rows, with_quality_std).map_err(StageError::other)?;
+    Ok(Outputs::from([
+        ("checkpoint".to_string(), Artifact::File(bytes)),
+        ("log".to_string(), Artifact::Table(log)),
+    ]))
+}
+
+impl StageKind for TrainGan {
+    type Params = TrainGanParams;
+    const KIND: &'static str = "train_gan";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "3D-DCGAN training on voxels (optionally resumed from a checkpoint)";
+    const INPUTS: &'static [Port] = &[
+        Port::new("data", VOXELS, "the training objects"),
+        Port::optional("resume", CHECKPOINT, "a checkpoint to continue from"),
+    ];
+    const OUTPUTS: &'static [Port] = &[
+        Port::new("checkpoint", CHECKPOINT, "weights, batch-norm statistics, Adam state, iteration"),
+        Port::new("log", LOG, "one row per iteration"),
+    ];
+
+    fn validate(p: &Self::Params) -> Result<(), ParamError> {
+        validate_optimizer(p.batch_size, p.lr_g, p.lr_d, p.d_accuracy_gate)?;
+        if p.g_widths.is_empty() || p.g_widths.len() != p.d_widths.len() {
+            return Err(ParamError::new("g_widths", "g_widths and d_widths need the same, non-zero number of entries"));
+        }
+        for (name, v) in [("z_dim", p.z_dim), ("mbd_kernels", p.mbd_kernels), ("mbd_kernel_dim", p.mbd_kernel_dim)] {
+            if v == 0 {
+                return Err(ParamError::new(name, "must be positive"));
+            }
+        }
+        if p.g_widths.contains(&0) || p.d_widths.contains(&0) {
+            return Err(ParamError::new("g_widths", "widths must be positive"));
+        }
+        p.device.validate("device")
+    }
+
+    fn run(p: &Self::Params, ctx: &Context) -> Result<Outputs, StageError> {
+        let data = dataset(ctx, "data")?;
+        let arch = p.architecture(data.resolution());
+        let config = p.config();
+        let device = p.device.device()?;
+        let mut trainer = match ctx.optional_file("resume") {
+            Some(bytes) => {
+                let ck = read_checkpoint(bytes, "resume")?;
+                check_resolution(&ck.architecture, &data)?;
+                if ck.architecture != arch {
+                    return Err(StageError::other(gan::GanError::ArchitectureMismatch {
+                        checkpoint: describe(&ck.architecture),
+                        requested: describe(&arch),
+                    }));
+                }
+                Trainer::from_checkpoint(&ck, ctx.seed(), &config, device).map_err(StageError::other)?
+            }
+            None => {
+                arch.check().map_err(|e| StageError::bad_input("data", e))?;
+                Trainer::new(arch, ctx.seed(), &config, device).map_err(StageError::other)?
+            }
+        };
+        drive(&mut trainer, p.iterations, ctx, false, |t| t.train_step(&data, &config))
+    }
+}
+
+/// An architecture with its tensor shapes, for mismatch errors.
+pub(crate) fn describe(a: &Architecture) -> String {
+    let shapes: Vec<String> = a
+        .tensor_shapes()
+        .into_iter()
+        .filter(|(n, _)| n.ends_with("weight") && !n.contains(".bn"))
+        .map(|(n, s)| format!("{n} {s:?}"))
+        .collect();
+    format!(
+        "(resolution {}, z_dim {}, g_widths {:?}, d_widths {:?}, mbd {}×{}, first-layer batch norm {}; {})",
+        a.resolution,
+        a.z_dim,
+        a.g_widths,
+        a.d_widths,
+        a.mbd_kernels,
+        a.mbd_kernel_dim,
+        a.d_first_batch_norm,
+        shapes.join(", ")
+    )
+}
