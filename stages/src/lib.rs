@@ -20,4 +20,14 @@ pub fn registry() -> Registry {
 }
 
 #[cfg(feature = "test-stages")]
-fn test_kinds(_r: &mut Registry) {}
+pub mod testing;
+
+#[cfg(feature = "test-stages")]
+fn test_kinds(r: &mut Registry) {
+    r.register::<testing::Constant>();
+    r.register::<testing::Add>();
+    r.register::<testing::Sum>();
+    r.register::<testing::Fail>();
+    r.register::<testing::Sleep>();
+    r.register::<testing::Text>();
+}

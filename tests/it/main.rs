@@ -1,1 +1,9 @@
-mod placeholder {}
+//! Integration tests: the real `pipeline` binary (built with `--features test-stages`) run in
+//! temporary project folders, checked through its exit codes, stderr and `--json` events.
+
+mod bad;
+mod cli;
+mod crash;
+mod freshness;
+mod parallel;
+mod support;

@@ -1,0 +1,101 @@
+//! Benchmark of acceptance point 1: the overhead of a no-op re-run (everything cached) of a
+//! 10-stage chain and of a 567-stage fan-out, through the real binary.
+//!
+//! ```text
+//! cargo build --release --features test-stages --bin pipeline --example bench_noop
+//! target/release/examples/bench_noop
+//! ```
+//!
+//! Prints one JSON object: per pipeline, the first (computing) run and the median and minimum
+//! wall time of repeated no-op runs, in milliseconds.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+fn binary() -> PathBuf {
+    let exe = std::env::current_exe().expect("current exe");
+    // target/<profile>/examples/bench_noop → target/<profile>/pipeline
+    let dir = exe.parent().and_then(Path::parent).expect("target dir");
+    dir.join(format!("pipeline{}", std::env::consts::EXE_SUFFIX))
+}
+
+fn chain(n: usize) -> String {
+    let mut s = String::from(
+        "name: chain\nseed: 1\nstages:\n  s0: { kind: constant, with: { value: 1, rows: 100 } }\n",
+    );
+    for i in 1..n {
+        s.push_str(
+            &format!(
+                "  s{i}: {{ kind: add, inputs: {{ a: s{}.sum }}, with: {{ offset: {i} }} }}\n",
+                i - 1
+            )
+            .replace("s0.sum", "s0.value"),
+        );
+    }
+    s
+}
+
+fn fan(n: usize) -> String {
+    let mut s = String::from(
+        "name: fan\nseed: 1\nstages:\n  root: { kind: constant, with: { value: 1, rows: 100 } }\n",
+    );
+    let leaves = n - 2;
+    for i in 0..leaves {
+        s.push_str(&format!(
+            "  leaf{i}: {{ kind: add, inputs: {{ a: root.value }}, with: {{ offset: {i} }} }}\n"
+        ));
+    }
+    s.push_str("  total:\n    kind: sum\n    inputs:\n");
+    for i in 0..leaves {
+        s.push_str(&format!("      t{i}: leaf{i}.sum\n"));
+    }
+    s
+}
+
+fn time_run(bin: &Path, dir: &Path, file: &str) -> f64 {
+    let t = Instant::now();
+    let status = Command::new(bin)
+        .current_dir(dir)
+        .args(["run", file, "-q"])
+        .status()
+        .expect("run pipeline");
+    assert!(status.success(), "pipeline run {file} failed");
+    t.elapsed().as_secs_f64() * 1000.0
+}
+
+fn bench(bin: &Path, name: &str, text: &str, repeats: usize) -> serde_json::Value {
+    let dir = tempfile::tempdir().expect("temp dir");
+    std::fs::write(dir.path().join("p.yaml"), text).expect("write pipeline");
+    let first = time_run(bin, dir.path(), "p.yaml");
+    let mut times: Vec<f64> = (0..repeats).map(|_| time_run(bin, dir.path(), "p.yaml")).collect();
+    times.sort_by(f64::total_cmp);
+    let stages = text.lines().filter(|l| l.starts_with("  ") && !l.starts_with("   ")).count();
+    serde_json::json!({
+        "pipeline": name,
+        "stages": stages,
+        "first_run_ms": first,
+        "noop_median_ms": times[times.len() / 2],
+        "noop_min_ms": times[0],
+        "noop_max_ms": times[times.len() - 1],
+        "repeats": repeats,
+    })
+}
+
+fn main() {
+    let bin = binary();
+    assert!(
+        bin.exists(),
+        "build the binary first: cargo build --release --features test-stages --bin pipeline ({})",
+        bin.display()
+    );
+    let results =
+        vec![bench(&bin, "chain10", &chain(10), 20), bench(&bin, "fan567", &fan(567), 10)];
+    println!(
+        "{}",
+        serde_json::to_string_pretty(
+            &serde_json::json!({ "binary": bin.display().to_string(), "results": results })
+        )
+        .expect("json")
+    );
+}

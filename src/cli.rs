@@ -1,0 +1,165 @@
+//! The command line, as clap derive types. Each subcommand's `--help` shows an example.
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+/// Declarative research pipelines of content-hashed stages.
+///
+/// Exit codes: 0 success, 1 a stage failed, 2 invalid pipeline or usage, 101 internal error.
+#[derive(Debug, Parser)]
+#[command(
+    name = "pipeline",
+    version,
+    after_help = "Examples:\n  pipeline run pipelines/grasp.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800\n  pipeline status pipelines/grasp.yaml\n  pipeline dag pipelines/grasp.yaml --format mermaid"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Options shared by the commands that use the cache.
+#[derive(Debug, clap::Args)]
+pub struct CacheArgs {
+    /// The cache directory [default: $PIPELINE_CACHE_DIR, else .pipeline in the current directory]
+    #[arg(long, value_name = "DIR")]
+    pub cache_dir: Option<PathBuf>,
+}
+
+/// Parameter overrides.
+#[derive(Debug, clap::Args)]
+pub struct SetArgs {
+    /// Override a parameter: `stage.param=value` (nested with dots; the value is YAML)
+    #[arg(long = "set", value_name = "STAGE.PARAM=VALUE")]
+    pub set: Vec<String>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run what is stale, reuse the rest, write `outputs:`
+    #[command(
+        after_help = "Examples:\n  pipeline run pipelines/quick.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800 --jobs 4\n  pipeline run pipelines/grasp.yaml --only gan --json"
+    )]
+    Run {
+        file: PathBuf,
+        #[command(flatten)]
+        set: SetArgs,
+        /// Run only this stage and what it depends on (repeatable)
+        #[arg(long, value_name = "STAGE")]
+        only: Vec<String>,
+        /// Recompute this stage even when it is cached (repeatable)
+        #[arg(long, value_name = "STAGE")]
+        force: Vec<String>,
+        /// Worker threads [default: the number of cores]
+        #[arg(long, short = 'j', value_name = "N")]
+        jobs: Option<usize>,
+        /// Say what would run, run nothing
+        #[arg(long)]
+        dry_run: bool,
+        /// One JSON object per event on stdout
+        #[arg(long)]
+        json: bool,
+        /// No progress on stderr
+        #[arg(long, short = 'q')]
+        quiet: bool,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+    /// Each stage fresh or stale, with the reasons
+    #[command(
+        after_help = "Example:\n  pipeline status pipelines/grasp.yaml --set pg.iterations=800"
+    )]
+    Status {
+        file: PathBuf,
+        #[command(flatten)]
+        set: SetArgs,
+        /// `{"stages":[{"name","fresh","reasons"}]}` on stdout
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+    /// Validate a pipeline without running it
+    #[command(after_help = "Example:\n  pipeline check pipelines/grasp.yaml")]
+    Check {
+        file: PathBuf,
+        #[command(flatten)]
+        set: SetArgs,
+    },
+    /// Print the stage graph
+    #[command(after_help = "Example:\n  pipeline dag pipelines/grasp.yaml --format mermaid")]
+    Dag {
+        file: PathBuf,
+        #[arg(long, value_enum, default_value_t = DagFormat::Text)]
+        format: DagFormat,
+    },
+    /// Copy one artifact out of the cache (Parquet; CSV when PATH ends in .csv; files as they are)
+    #[command(
+        after_help = "Example:\n  pipeline export pipelines/grasp.yaml quality_pg.scores -o scores.parquet"
+    )]
+    Export {
+        file: PathBuf,
+        /// `stage.port`
+        artifact: String,
+        #[arg(short = 'o', long = "output", value_name = "PATH")]
+        output: PathBuf,
+        #[command(flatten)]
+        set: SetArgs,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+    /// The stage kinds, their ports, parameters, defaults and docs
+    #[command(after_help = "Examples:\n  pipeline stages\n  pipeline stages voxelize --json")]
+    Stages {
+        kind: Option<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run one stage kind on files, outside any pipeline and cache
+    #[command(
+        after_help = "Example:\n  pipeline exec remesh --input voxels=samples.parquet --set smoothing=5 --out out/"
+    )]
+    Exec {
+        kind: String,
+        /// `PORT=FILE` (a Parquet file for tables, the file itself otherwise; repeatable)
+        #[arg(long = "input", value_name = "PORT=FILE")]
+        inputs: Vec<String>,
+        /// `param=value` (nested with dots; the value is YAML)
+        #[arg(long = "set", value_name = "PARAM=VALUE")]
+        set: Vec<String>,
+        /// The seed
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Where each output port is written (`PORT.parquet`, or the file's extension)
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
+    /// Rehash every object in the cache and check every entry
+    #[command(after_help = "Example:\n  pipeline verify --cache-dir .pipeline")]
+    Verify {
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+    /// Delete what no current stage of the given pipelines reaches
+    #[command(
+        after_help = "Example:\n  pipeline gc --dry-run pipelines/grasp.yaml pipelines/components.yaml"
+    )]
+    Gc {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Report what would be deleted, delete nothing
+        #[arg(long)]
+        dry_run: bool,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DagFormat {
+    Text,
+    Dot,
+    Mermaid,
+}

@@ -1,0 +1,182 @@
+//! The other commands: `check`, `dag`, `stages`, `export`, `exec`, `verify`, `gc`, and
+//! `outputs:`.
+
+use serde_json::Value;
+
+use crate::support::{Project, CHAIN};
+
+fn read_parquet_values(path: &std::path::Path) -> Vec<f64> {
+    use arrow::array::{Array, Float64Array};
+    let file = std::fs::File::open(path).unwrap();
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .unwrap()
+        .build()
+        .unwrap();
+    let mut out = Vec::new();
+    for batch in reader {
+        let batch = batch.unwrap();
+        let col =
+            batch.column_by_name("value").unwrap().as_any().downcast_ref::<Float64Array>().unwrap();
+        out.extend(col.values().iter().copied());
+    }
+    out
+}
+
+#[test]
+fn outputs_are_written_after_a_run() {
+    let p = Project::new();
+    p.file("p.yaml", CHAIN);
+    p.run(&["run", "p.yaml", "--json"]).ok();
+    assert_eq!(read_parquet_values(&p.join("results/sums.parquet")), vec![11.0, 11.0, 11.0]);
+    assert_eq!(std::fs::read_to_string(p.join("results/sums.txt")).unwrap(), "sums\n11\n11\n11");
+    // Removed outputs come back on a cached run.
+    std::fs::remove_file(p.join("results/sums.txt")).unwrap();
+    let r = p.run(&["run", "p.yaml", "--json"]).ok();
+    assert!(r.with_status("ran").is_empty());
+    assert!(p.join("results/sums.txt").exists());
+}
+
+#[test]
+fn check_dag_and_status_text() {
+    let p = Project::new();
+    p.file("p.yaml", CHAIN);
+    let r = p.run(&["check", "p.yaml"]).ok();
+    assert_eq!(r.stdout.trim(), "p.yaml: ok (6 stages)");
+    let text = p.run(&["dag", "p.yaml"]).ok().stdout;
+    assert!(text.contains("a (add)\n  a ← c.value\n  b ← d.value"), "{text}");
+    let dot = p.run(&["dag", "p.yaml", "--format", "dot"]).ok().stdout;
+    assert!(
+        dot.starts_with("digraph \"chain\" {")
+            && dot.contains("\"c\" -> \"a\" [label=\"value → a\"];"),
+        "{dot}"
+    );
+    let mermaid = p.run(&["dag", "p.yaml", "--format", "mermaid"]).ok().stdout;
+    assert!(
+        mermaid.starts_with("flowchart LR") && mermaid.contains("  s -->|output → input| t"),
+        "{mermaid}"
+    );
+    let status = p.run(&["status", "p.yaml"]).ok().stdout;
+    assert!(status.contains("stale  c: never run"), "{status}");
+    assert!(!p.join(".pipeline").exists(), "status does not create the cache");
+}
+
+#[test]
+fn stages_lists_kinds_ports_and_params() {
+    let p = Project::new();
+    let r = p.run(&["stages", "--json"]).ok();
+    let v: Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    let constant = v["kinds"].as_array().unwrap().iter().find(|k| k["kind"] == "constant").unwrap();
+    assert_eq!(constant["outputs"][0]["name"], "value");
+    assert_eq!(constant["outputs"][0]["type"], "number");
+    let params = constant["params"].as_array().unwrap();
+    let rows = params.iter().find(|p| p["name"] == "rows").unwrap();
+    assert_eq!(rows["default"], 1);
+    assert!(rows["type"].as_str().unwrap().starts_with("integer"), "{rows}");
+    assert!(rows["doc"].as_str().unwrap().contains("How many rows"), "{rows}");
+    assert!(
+        params.iter().any(|p| p["name"] == "meta.label" && p["default"] == "constant"),
+        "{params:?}"
+    );
+    let text = p.run(&["stages", "sum"]).ok().stdout;
+    assert!(text.starts_with("sum (version 1): "), "{text}");
+    assert!(text.contains("terms") && text.contains("any names"), "{text}");
+}
+
+#[test]
+fn export_copies_one_artifact_as_parquet_or_csv() {
+    let p = Project::new();
+    p.file("p.yaml", CHAIN);
+    p.run(&["run", "p.yaml", "-q"]).ok();
+    p.run(&["export", "p.yaml", "a.sum", "-o", "out/sum.parquet"]).ok();
+    assert_eq!(read_parquet_values(&p.join("out/sum.parquet")), vec![11.0, 11.0, 11.0]);
+    p.run(&["export", "p.yaml", "a.sum", "-o", "sum.csv"]).ok();
+    assert_eq!(std::fs::read_to_string(p.join("sum.csv")).unwrap(), "value\n11.0\n11.0\n11.0\n");
+    p.run(&["export", "p.yaml", "t.file", "-o", "t.txt"]).ok();
+    assert!(std::fs::read_to_string(p.join("t.txt")).unwrap().starts_with("sums\n"));
+    // A stage whose parameters changed has nothing to export yet.
+    let r = p.run(&["export", "p.yaml", "a.sum", "-o", "x.parquet", "--set", "a.offset=1"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(r.stderr.contains("run the pipeline first"), "{}", r.stderr);
+}
+
+#[test]
+fn exec_runs_one_kind_on_files() {
+    let p = Project::new();
+    p.file("p.yaml", CHAIN);
+    p.run(&["run", "p.yaml", "-q"]).ok();
+    let r = p
+        .run(&[
+            "exec",
+            "add",
+            "--input",
+            "a=results/sums.parquet",
+            "--input",
+            "b=results/sums.parquet",
+            "--set",
+            "offset=0.5",
+            "--out",
+            "x",
+        ])
+        .ok();
+    assert_eq!(r.stdout.trim(), "x/sum.parquet");
+    assert_eq!(read_parquet_values(&p.join("x/sum.parquet")), vec![22.5, 22.5, 22.5]);
+    let r = p.run(&["exec", "text", "--set", "text=hi", "--out", "y"]).ok();
+    assert_eq!(r.stdout.trim(), "y/file.txt");
+    assert_eq!(std::fs::read_to_string(p.join("y/file.txt")).unwrap(), "hi");
+    let r = p.run(&["exec", "add", "--out", "z"]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("needs `--input a=FILE`"), "{}", r.stderr);
+    let r = p.run(&["exec", "constant", "--set", "rows=0", "--out", "z"]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("must be between 1 and 1000000"), "{}", r.stderr);
+    let r = p.run(&["exec", "fail", "--out", "z"]);
+    assert_eq!(r.code, 1);
+    assert!(r.stderr.contains("the fail stage gave up: failed on purpose"), "{}", r.stderr);
+}
+
+#[test]
+fn verify_and_gc() {
+    let p = Project::new();
+    p.file("p.yaml", CHAIN);
+    p.run(&["run", "p.yaml", "-q"]).ok();
+    p.run(&["run", "p.yaml", "-q", "--set", "c.value=4"]).ok();
+    p.run(&["run", "p.yaml", "-q", "--set", "c.value=5"]).ok();
+    let v = p.run(&["verify"]).ok();
+    assert!(v.stdout.trim_end().ends_with("clean"), "{}", v.stdout);
+    // gc keeps the file's current keys (value 1) and the last run's (value 5); value 4 goes.
+    let dry = p.run(&["gc", "--dry-run", "p.yaml"]).ok();
+    assert!(dry.stdout.starts_with("would remove 4 entries"), "{}", dry.stdout);
+    let r = p.run(&["run", "p.yaml", "--json", "--set", "c.value=4", "--dry-run"]).ok();
+    assert!(r.stdout.contains("\"fresh\":true"), "a dry run removes nothing: {}", r.stdout);
+    let gc = p.run(&["gc", "p.yaml"]).ok();
+    assert!(gc.stdout.starts_with("removed 4 entries"), "{}", gc.stdout);
+    let r = p.run(&["run", "p.yaml", "--json"]).ok();
+    assert!(r.with_status("ran").is_empty(), "{}", r.stdout);
+    let r = p.run(&["run", "p.yaml", "--json", "--set", "c.value=5"]).ok();
+    assert!(r.with_status("ran").is_empty(), "{}", r.stdout);
+    let r = p.run(&["run", "p.yaml", "--json", "--set", "c.value=4"]).ok();
+    assert_eq!(r.with_status("ran"), ["a", "c", "s", "t"]);
+    let v = p.run(&["verify", "--json"]).ok();
+    let report: Value = serde_json::from_str(v.stdout.trim()).unwrap();
+    assert_eq!(report["clean"], true);
+}
+
+#[test]
+fn a_corrupt_object_is_recomputed() {
+    let p = Project::new();
+    p.file("p.yaml", CHAIN);
+    let first = p.run(&["run", "p.yaml", "--json"]).ok();
+    let digest = first.outputs()["a"]["sum"].as_str().unwrap().to_string();
+    let object = p.join(&format!(".pipeline/objects/{}/{}", &digest[..2], &digest[2..]));
+    let mut bytes = std::fs::read(&object).unwrap();
+    bytes[10] ^= 0xff;
+    std::fs::write(&object, bytes).unwrap();
+    // `s` is forced, so it reads `a`'s object: corrupt, so `a` is recomputed.
+    let r = p.run(&["run", "p.yaml", "--json", "--force", "s"]).ok();
+    let corrupt: Vec<Value> = r.events().into_iter().filter(|e| e["event"] == "corrupt").collect();
+    assert_eq!(corrupt.len(), 1, "{}", r.stdout);
+    assert_eq!(corrupt[0]["stage"], "a");
+    assert_eq!(r.statuses()["a"], "ran");
+    assert_eq!(r.outputs(), first.outputs());
+    assert!(p.run(&["verify"]).ok().stdout.trim_end().ends_with("clean"));
+}
