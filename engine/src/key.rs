@@ -102,7 +102,8 @@ mod tests {
         assert_eq!(doc.key().to_string(), GOLDEN);
     }
 
-    const GOLDEN: &str = "0000000000000000000000000000000000000000000000000000000000000000";
+    /// blake3 of the canonical bytes above, computed independently with the Python `blake3` package.
+    const GOLDEN: &str = "8ec4a70f633ac4c7f478d2a17a679d717da3f988f876214f45a833229a3fa582";
 
     #[test]
     fn params_are_canonical_whatever_the_insertion_order() {
