@@ -32,6 +32,9 @@ fn inside_joined(a: f32, b: f32, c: f32, d: f32) -> bool {
 }
 
 /// Whether the inside corners of the section A, B, C, D (cyclic) are connected.
+// The one-sided comparisons with `f32::EPSILON` are the decision rule (a tie goes one way for
+// code 5 and the other way for code 10), not float equality.
+#[allow(clippy::float_equality_without_abs)]
 fn section_connected(at: f32, bt: f32, ct: f32, dt: f32) -> bool {
     let code = u8::from(at >= 0.0)
         | u8::from(bt >= 0.0) << 1
