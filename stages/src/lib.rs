@@ -2,18 +2,26 @@
 //! lives in the crates beside this one (`geometry`, `grasp`, `gan`).
 
 pub mod artifacts;
+pub mod csg_prior;
 pub mod fonts;
 pub mod histogram;
+pub mod load_meshes;
+pub mod render;
 mod series;
 pub mod summary;
+pub mod voxelize;
 
 use engine::Registry;
 
 /// Every stage kind, in one table. Adding a kind adds one line here.
 pub fn registry() -> Registry {
     let mut r = Registry::default();
+    r.register::<csg_prior::CsgPrior>();
     r.register::<histogram::Histogram>();
+    r.register::<load_meshes::LoadMeshes>();
+    r.register::<render::Render>();
     r.register::<summary::Summary>();
+    r.register::<voxelize::Voxelize>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
     r

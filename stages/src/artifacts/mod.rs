@@ -1,6 +1,9 @@
 //! The artifact types of DESIGN.md ("Artifacts"), as ports name them, and the conversions
 //! between their Arrow tables and the domain types (one submodule per artifact).
 
+pub mod meshes;
+pub mod voxels;
+
 use engine::{ArtifactType, Form};
 
 const fn table(name: &'static str) -> ArtifactType {
