@@ -145,7 +145,7 @@ pub fn table_to_csv(batch: &RecordBatch) -> Result<Vec<u8>, ArtifactError> {
 mod tests {
     use super::*;
     use std::collections::HashMap;
-    use arrow::array::{Float64Array, ListArray, UInt32Array};
+    use arrow::array::{Array, Float64Array, ListArray, UInt32Array};
     use arrow::datatypes::{DataType, Field, Float64Type};
 
     const T: ArtifactType = ArtifactType { name: "scores", form: Form::Table, version: 1 };

@@ -2,10 +2,14 @@
 //! lives in the crates beside this one (`geometry`, `grasp`, `gan`).
 
 pub mod artifacts;
+pub mod components;
 pub mod csg_prior;
+pub mod ferrari_canny;
 pub mod fonts;
+pub mod grasp_quality;
 pub mod histogram;
 pub mod load_meshes;
+pub mod remesh;
 pub mod render;
 mod series;
 pub mod summary;
@@ -16,9 +20,13 @@ use engine::Registry;
 /// Every stage kind, in one table. Adding a kind adds one line here.
 pub fn registry() -> Registry {
     let mut r = Registry::default();
+    r.register::<ferrari_canny::FerrariCanny>();
+    r.register::<grasp_quality::GraspQuality>();
+    r.register::<components::Components>();
     r.register::<csg_prior::CsgPrior>();
     r.register::<histogram::Histogram>();
     r.register::<load_meshes::LoadMeshes>();
+    r.register::<remesh::Remesh>();
     r.register::<render::Render>();
     r.register::<summary::Summary>();
     r.register::<voxelize::Voxelize>();

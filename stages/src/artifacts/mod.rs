@@ -1,7 +1,10 @@
 //! The artifact types of DESIGN.md ("Artifacts"), as ports name them, and the conversions
 //! between their Arrow tables and the domain types (one submodule per artifact).
 
+pub mod contacts;
+pub mod grasps;
 pub mod meshes;
+pub mod scores;
 pub mod voxels;
 
 use engine::{ArtifactType, Form};
