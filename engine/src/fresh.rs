@@ -58,6 +58,8 @@ pub enum Reason {
     InputRemoved {
         port: String,
     },
+    /// What the stage reads from outside the cache (its files) changed.
+    External,
     /// The input's producer is stale itself.
     Upstream {
         port: String,
@@ -89,6 +91,7 @@ impl fmt::Display for Reason {
                 write!(f, "with.{path} {} → {}", show(old), show(new))
             }
             Reason::Seed { old, new } => write!(f, "seed {old} → {new}"),
+            Reason::External => write!(f, "files read from outside the cache changed"),
             Reason::InputChanged { port } => write!(f, "input {port} changed"),
             Reason::InputAdded { port } => write!(f, "input {port} added"),
             Reason::InputRemoved { port } => write!(f, "input {port} removed"),
@@ -119,6 +122,9 @@ pub fn diff(
     diff_values("", Some(&old.params), Some(&new.params), &mut out);
     if old.seed != new.seed {
         out.push(Reason::Seed { old: old.seed, new: new.seed });
+    }
+    if old.external != new.external {
+        out.push(Reason::External);
     }
     let ports: BTreeSet<&String> = old.inputs.keys().chain(new.inputs.keys()).collect();
     for port in ports {
@@ -160,6 +166,7 @@ pub fn key_document(stage: &PlannedStage<'_>, inputs: BTreeMap<String, String>) 
         params: stage.params.clone(),
         inputs,
         seed: stage.seed,
+        external: stage.external.clone(),
     }
 }
 
@@ -272,6 +279,7 @@ mod tests {
             params,
             inputs: BTreeMap::from([("data".to_string(), data.to_string())]),
             seed: 7,
+            external: None,
         }
     }
 

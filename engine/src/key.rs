@@ -8,6 +8,7 @@
 //! | `params`: the resolved parameters | defaults applied by the kind, overrides included; so writing a default explicitly, key order, comments and formatting change nothing |
 //! | `inputs`: port → digest of the input artifact's bytes | content, not names or times: an upstream re-run that writes identical bytes leaves this key unchanged (early cutoff) |
 //! | `seed`: the stage's seed | the pipeline's `seed:` or the stage's own |
+//! | `external`: [`Stage::fingerprint`](crate::Stage::fingerprint), when the kind has one | a digest of files read from outside the cache (`load_meshes`): the stage re-runs when they change; omitted from the document when absent, so other keys are unaffected |
 //!
 //! | excluded | why |
 //! |---|---|
@@ -45,6 +46,9 @@ pub struct KeyDocument {
     /// Input port → digest (64 hex characters) of the artifact's bytes.
     pub inputs: BTreeMap<String, String>,
     pub seed: u64,
+    /// A digest of what the stage reads from outside the cache, when it reads anything.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub external: Option<String>,
 }
 
 impl KeyDocument {
@@ -88,6 +92,7 @@ mod tests {
                 "af1349b9f5f9a1a6a0404dea36dcc9499bcb25c9adc112b7cc9a93cae41f3262".to_string(),
             )]),
             seed: 7,
+            external: None,
         }
     }
 

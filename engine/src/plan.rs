@@ -36,6 +36,9 @@ pub struct PlannedStage<'r> {
     pub seed: u64,
     /// Input port → where it comes from.
     pub inputs: BTreeMap<String, Source>,
+    /// The kind's digest of what it reads from outside the cache ([`Stage::fingerprint`]).
+    /// A failure to compute it leaves `None`: the stage then reports the problem when it runs.
+    pub external: Option<String>,
 }
 
 /// The output a stage input is connected to.
@@ -313,12 +316,16 @@ pub fn plan<'r>(
         for (port, source) in &ins {
             graph.add_edge(nodes[source.stage], nodes[stages.len()], port.clone());
         }
+        let kind = kinds[name.as_str()];
+        let params = params.remove(name.as_str()).unwrap_or(Value::Null);
+        let external = kind.fingerprint(&params).ok().flatten();
         stages.push(PlannedStage {
             name: name.clone(),
-            kind: kinds[name.as_str()],
-            params: params.remove(name.as_str()).unwrap_or(Value::Null),
+            kind,
+            params,
             seed: stage.seed.or(spec.seed).unwrap_or(0),
             inputs: ins,
+            external,
         });
     }
 

@@ -241,6 +241,13 @@ pub trait StageKind: Send + Sync + 'static {
         Ok(())
     }
 
+    /// A digest of what the stage reads from outside the cache (for example the mesh files of
+    /// `load_meshes`), mixed into the key so that the stage re-runs when those files change.
+    /// `None` (the default) for stages that read only their inputs.
+    fn fingerprint(_params: &Self::Params) -> Result<Option<String>, StageError> {
+        Ok(None)
+    }
+
     /// Compute the outputs. Must be deterministic in (params, inputs, seed) whatever the
     /// thread count.
     fn run(params: &Self::Params, ctx: &Context) -> Result<Outputs, StageError>;
@@ -261,6 +268,8 @@ pub trait Stage: Send + Sync {
     fn defaults(&self) -> serde_json::Value;
     /// Parse, apply defaults and validate; the result is canonical.
     fn resolve(&self, raw: &serde_json::Value) -> Result<serde_json::Value, ParamError>;
+    /// See [`StageKind::fingerprint`].
+    fn fingerprint(&self, params: &serde_json::Value) -> Result<Option<String>, StageError>;
     /// Run on resolved parameters.
     fn run(&self, params: &serde_json::Value, ctx: &Context) -> Result<Outputs, StageError>;
 }
@@ -309,6 +318,9 @@ impl<K: StageKind> Stage for Typed<K> {
         let params = Self::parse(raw)?;
         K::validate(&params)?;
         serde_json::to_value(&params).map_err(|e| ParamError::new("", e.to_string()))
+    }
+    fn fingerprint(&self, params: &serde_json::Value) -> Result<Option<String>, StageError> {
+        K::fingerprint(&Self::parse(params).map_err(StageError::other)?)
     }
     fn run(&self, params: &serde_json::Value, ctx: &Context) -> Result<Outputs, StageError> {
         let params = Self::parse(params).map_err(StageError::other)?;

@@ -110,7 +110,6 @@ mod tests {
     use arrow::array::AsArray;
     use arrow::datatypes::UInt32Type;
     use arrow::record_batch::RecordBatch;
-    use engine::Stage;
     use geometry::marching_cubes::marching_cubes;
     use geometry::Mesh;
 

@@ -9,10 +9,14 @@ pub mod fonts;
 pub mod grasp_quality;
 pub mod histogram;
 pub mod load_meshes;
+pub mod pg_finetune;
+pub mod quality;
 pub mod remesh;
 pub mod render;
+pub mod sample;
 mod series;
 pub mod summary;
+pub mod train_gan;
 pub mod voxelize;
 
 use engine::Registry;
@@ -28,6 +32,9 @@ pub fn registry() -> Registry {
     r.register::<load_meshes::LoadMeshes>();
     r.register::<remesh::Remesh>();
     r.register::<render::Render>();
+    r.register::<pg_finetune::PgFinetune>();
+    r.register::<sample::Sample>();
+    r.register::<train_gan::TrainGan>();
     r.register::<summary::Summary>();
     r.register::<voxelize::Voxelize>();
     #[cfg(feature = "test-stages")]

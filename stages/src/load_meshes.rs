@@ -61,6 +61,10 @@ impl StageKind for LoadMeshes {
         Ok(())
     }
 
+    fn fingerprint(p: &LoadMeshesParams) -> Result<Option<String>, StageError> {
+        fingerprint(p).map(Some)
+    }
+
     fn run(p: &LoadMeshesParams, ctx: &Context) -> Result<Outputs, StageError> {
         let files = find_files(Path::new(&p.path)).map_err(StageError::other)?;
         ctx.progress().set_total(files.len() as u64);

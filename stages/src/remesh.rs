@@ -106,7 +106,6 @@ impl StageKind for Remesh {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use engine::Stage;
     use geometry::Grid;
 
     fn run(

@@ -3,6 +3,7 @@
 
 pub mod contacts;
 pub mod grasps;
+pub mod log;
 pub mod meshes;
 pub mod scores;
 pub mod voxels;

@@ -1,0 +1,76 @@
+# The README's main job: the grasp experiment of pipelines/grasp.yaml scaled down so that it
+# finishes in minutes on a 2-core CPU, yet still shows both branches (policy-gradient finetune
+# against plain continuation), the histogram, the summary and the sample renders.
+#
+#   pipeline run pipelines/quick.yaml          # results in results/quick/
+#   pipeline run pipelines/quick.yaml          # again: nothing runs
+#   pipeline status pipelines/quick.yaml --set pg.iterations=40
+#
+# Smaller than the paper: 16x fewer GAN channels, z of 32, 512 prior objects, 150 + 30/30
+# iterations at batch 16, 64 samples per branch.
+name: quick
+seed: 7
+stages:
+  prior:
+    kind: csg_prior
+    with: { count: 512, resolution: 32, cylinders: 3 }
+  gan:
+    kind: train_gan
+    inputs: { data: prior.voxels }
+    with: { iterations: 150, batch_size: 16, z_dim: 32, g_widths: [32, 16, 8], d_widths: [8, 16, 32], mbd_kernels: 16, mbd_kernel_dim: 4 }
+  pg:
+    kind: pg_finetune
+    inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
+    with: { iterations: 30, batch_size: 16, objective: minimize, quality: { kind: grasp } }
+  plain:
+    kind: train_gan
+    inputs: { data: prior.voxels, resume: gan.checkpoint }
+    with: { iterations: 30, batch_size: 16, z_dim: 32, g_widths: [32, 16, 8], d_widths: [8, 16, 32], mbd_kernels: 16, mbd_kernel_dim: 4 }
+  sample_pg:
+    kind: sample
+    inputs: { checkpoint: pg.checkpoint }
+    with: { count: 64 }
+  sample_plain:
+    kind: sample
+    inputs: { checkpoint: plain.checkpoint }
+    with: { count: 64 }
+  mesh_pg:
+    kind: remesh
+    inputs: { voxels: sample_pg.voxels }
+  mesh_plain:
+    kind: remesh
+    inputs: { voxels: sample_plain.voxels }
+  quality_pg:
+    kind: grasp_quality
+    inputs: { meshes: mesh_pg.meshes }
+  quality_plain:
+    kind: grasp_quality
+    inputs: { meshes: mesh_plain.meshes }
+  hist:
+    kind: histogram
+    inputs: { pg: quality_pg.scores, plain: quality_plain.scores }
+    with:
+      title: "Mean robust grasp quality (quick run, 64 samples each)"
+      xlabel: "mean robust Ferrari-Canny quality"
+      labels: { pg: "PG finetune (minimize)", plain: "plain continuation" }
+  stats:
+    kind: summary
+    inputs: { pg: quality_pg.scores, plain: quality_plain.scores }
+    with: { reference: plain }
+  render_pg:
+    kind: render
+    inputs: { meshes: mesh_pg.meshes }
+  render_plain:
+    kind: render
+    inputs: { meshes: mesh_plain.meshes }
+outputs:
+  hist.figure: results/quick/histogram.png
+  hist.svg: results/quick/histogram.svg
+  hist.bins: results/quick/bins.parquet
+  stats.summary: results/quick/summary.parquet
+  quality_pg.scores: results/quick/scores_pg.parquet
+  quality_plain.scores: results/quick/scores_plain.parquet
+  render_pg.figure: results/quick/samples_pg.png
+  render_plain.figure: results/quick/samples_plain.png
+  pg.log: results/quick/log_pg.parquet
+  plain.log: results/quick/log_plain.parquet
