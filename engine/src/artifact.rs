@@ -144,9 +144,9 @@ pub fn table_to_csv(batch: &RecordBatch) -> Result<Vec<u8>, ArtifactError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::collections::HashMap;
     use arrow::array::{Array, Float64Array, ListArray, UInt32Array};
     use arrow::datatypes::{DataType, Field, Float64Type};
+    use std::collections::HashMap;
 
     const T: ArtifactType = ArtifactType { name: "scores", form: Form::Table, version: 1 };
 
@@ -206,10 +206,8 @@ mod tests {
         assert!(kv.iter().any(|k| k.key == VERSION_KEY && k.value.as_deref() == Some("1")));
         let column = reader.metadata().row_group(0).column(0);
         assert!(column.statistics().is_none());
-        assert_eq!(
-            column.compression(),
-            Compression::ZSTD(ZstdLevel::try_new(ZSTD_LEVEL).unwrap())
-        );
+        // The level is not stored in the file; the codec is.
+        assert!(matches!(column.compression(), Compression::ZSTD(_)), "{:?}", column.compression());
     }
 
     #[test]

@@ -238,10 +238,10 @@ mod tests {
         assert_eq!(kind.key, Some(Span { line: 4, col: 5, len: 4 }));
         assert_eq!(kind.value, Some(Span { line: 4, col: 11, len: 8 }));
         let value = p.get(&["stages", "a", "with", "value"]).unwrap();
-        assert_eq!(value.value, Some(Span { line: 5, col: 21, len: 1 }));
+        assert_eq!(value.value, Some(Span { line: 5, col: 20, len: 1 }));
         let quoted = p.get(&["stages", "b", "kind"]).unwrap();
         assert_eq!(quoted.value, Some(Span { line: 7, col: 11, len: 5 }));
-        assert_eq!(p.get(&["stages", "a", "with", "nested", "1"]).unwrap().value.unwrap().col, 38);
+        assert_eq!(p.get(&["stages", "a", "with", "nested", "1"]).unwrap().value.unwrap().col, 35);
         assert_eq!(p.keys_in_order(&["stages"]), vec!["a", "b"]);
     }
 

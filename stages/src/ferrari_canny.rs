@@ -37,13 +37,19 @@ impl StageKind for FerrariCanny {
             .map_err(|e| StageError::bad_input("contacts", e.to_string()))?;
         let eps: Vec<f64> = sets
             .par_iter()
-            .map(|s| ferrari_canny_with_forces(&s.contacts, &s.normals, &s.normal_forces, &s.com, params))
+            .map(|s| {
+                ferrari_canny_with_forces(&s.contacts, &s.normals, &s.normal_forces, &s.com, params)
+            })
             .collect();
         let ids: Vec<u32> = sets.iter().map(|s| s.id).collect();
-        let counts: ArrayRef =
-            Arc::new(UInt32Array::from(sets.iter().map(|s| s.contacts.len() as u32).collect::<Vec<_>>()));
-        let table =
-            scores::to_table(&ids, &eps, vec![(Field::new("contacts", DataType::UInt32, false), counts)]);
+        let counts: ArrayRef = Arc::new(UInt32Array::from(
+            sets.iter().map(|s| s.contacts.len() as u32).collect::<Vec<_>>(),
+        ));
+        let table = scores::to_table(
+            &ids,
+            &eps,
+            vec![(Field::new("contacts", DataType::UInt32, false), counts)],
+        );
         Ok(Outputs::from([("scores".to_string(), Artifact::Table(table))]))
     }
 }
@@ -79,8 +85,11 @@ mod tests {
 
     #[test]
     fn reproduces_the_spec_table() {
-        let got = run(&[antipodal(1, 0.0), antipodal(2, 0.005)], serde_json::json!({ "torque_scaling": 50.0 }))
-            .unwrap();
+        let got = run(
+            &[antipodal(1, 0.0), antipodal(2, 0.005)],
+            serde_json::json!({ "torque_scaling": 50.0 }),
+        )
+        .unwrap();
         assert_eq!(got[0].0, 1);
         assert!((got[0].1 / 1.963456e-3 - 1.0).abs() < 1e-6, "{got:?}");
         assert!((got[1].1 / 1.903075e-3 - 1.0).abs() < 1e-6, "{got:?}");

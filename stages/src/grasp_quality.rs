@@ -111,9 +111,10 @@ mod tests {
     fn scores_and_grasps_tables() {
         let sphere = icosphere(10.0, [16.0; 3], 3);
         let open = Mesh { faces: sphere.faces[..10].to_vec(), ..sphere.clone() };
-        let out = run(&[(4, sphere), (9, open)], serde_json::json!({ "samples": 3, "grasps": 4 }));
+        let out = run(&[(4, sphere), (9, open)], serde_json::json!({ "samples": 25, "grasps": 4 }));
         let s = table(&out, "scores");
-        let ids: Vec<u32> = s.column_by_name("id").unwrap().as_primitive::<UInt32Type>().values().to_vec();
+        let ids: Vec<u32> =
+            s.column_by_name("id").unwrap().as_primitive::<UInt32Type>().values().to_vec();
         assert_eq!(ids, vec![4, 9]);
         let score = s.column_by_name("score").unwrap().as_primitive::<Float64Type>();
         assert!(score.value(0) > 0.0);
@@ -132,7 +133,10 @@ mod tests {
         let contacts = g.column_by_name("contacts").unwrap().as_list::<i32>();
         let first = contacts.value(0);
         let xyz = first.as_fixed_size_list().values().as_primitive::<Float64Type>();
-        let r = ((xyz.value(0) - 16.0).powi(2) + (xyz.value(1) - 16.0).powi(2) + (xyz.value(2) - 16.0).powi(2)).sqrt();
+        let r = ((xyz.value(0) - 16.0).powi(2)
+            + (xyz.value(1) - 16.0).powi(2)
+            + (xyz.value(2) - 16.0).powi(2))
+        .sqrt();
         assert!((r - 10.0).abs() < 0.1, "radius {r}");
     }
 

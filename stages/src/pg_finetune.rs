@@ -13,7 +13,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::artifacts::{CHECKPOINT, LOG, VOXELS};
 use crate::quality::Quality;
-use crate::train_gan::{check_resolution, dataset, drive, read_checkpoint, validate_optimizer, DeviceKind};
+use crate::train_gan::{
+    check_resolution, dataset, drive, read_checkpoint, validate_optimizer, DeviceKind,
+};
 
 /// The `pg_finetune` kind.
 pub struct PgFinetune;
@@ -69,7 +71,8 @@ impl StageKind for PgFinetune {
     type Params = PgFinetuneParams;
     const KIND: &'static str = "pg_finetune";
     const VERSION: u32 = 1;
-    const DOC: &'static str = "policy-gradient finetune of a trained GAN by a black-box quality (Algorithm 1)";
+    const DOC: &'static str =
+        "policy-gradient finetune of a trained GAN by a black-box quality (Algorithm 1)";
     const INPUTS: &'static [Port] = &[
         Port::new("checkpoint", CHECKPOINT, "the trained GAN to start from"),
         Port::new("data", VOXELS, "the real objects for the discriminator"),
@@ -95,8 +98,8 @@ impl StageKind for PgFinetune {
             d_accuracy_gate: p.d_accuracy_gate,
             ..TrainConfig::default()
         };
-        let mut trainer =
-            Trainer::from_checkpoint(&ck, ctx.seed(), &config, p.device.device()?).map_err(StageError::other)?;
+        let mut trainer = Trainer::from_checkpoint(&ck, ctx.seed(), &config, p.device.device()?)
+            .map_err(StageError::other)?;
         let objective = match p.objective {
             ObjectiveParam::Minimize => Objective::Minimize,
             ObjectiveParam::Maximize => Objective::Maximize,
@@ -106,9 +109,12 @@ impl StageKind for PgFinetune {
         let m = p.batch_size as u64;
         let quality = &p.quality;
         let score = move |iteration: u64, index: usize, densities: &[f32]| -> f64 {
-            let grid = Grid::from_vec(n, densities.to_vec()).expect("a res³ grid: this is a bug in pipeline");
+            let grid = Grid::from_vec(n, densities.to_vec())
+                .expect("a res³ grid: this is a bug in pipeline");
             quality.evaluate(&grid, seed, (iteration * m + index as u64) as u32)
         };
-        drive(&mut trainer, p.iterations, ctx, true, |t| t.pg_step(&data, &config, objective, &score))
+        drive(&mut trainer, p.iterations, ctx, true, |t| {
+            t.pg_step(&data, &config, objective, &score)
+        })
     }
 }

@@ -68,7 +68,9 @@ impl Quality {
                 let v = grid.as_slice();
                 v.iter().filter(|&&d| d > *threshold).count() as f64 / v.len().max(1) as f64
             }
-            Quality::Components { remesh: r } => mesh_components(&remesh(grid, &r.to_remesh())) as f64,
+            Quality::Components { remesh: r } => {
+                mesh_components(&remesh(grid, &r.to_remesh())) as f64
+            }
             Quality::Grasp { remesh: r, grasp } => {
                 evaluate_object(&remesh(grid, &r.to_remesh()), grasp, seed, object_id).score
             }
@@ -89,13 +91,19 @@ mod tests {
 
     #[test]
     fn parses_tagged_blocks() {
-        let q: Quality = serde_json::from_value(serde_json::json!({ "kind": "occupancy" })).unwrap();
+        let q: Quality =
+            serde_json::from_value(serde_json::json!({ "kind": "occupancy" })).unwrap();
         assert_eq!(q, Quality::default());
-        let bad = serde_json::from_value::<Quality>(serde_json::json!({ "kind": "occupancy", "thresh": 1 }));
+        let bad = serde_json::from_value::<Quality>(
+            serde_json::json!({ "kind": "occupancy", "thresh": 1 }),
+        );
         assert!(bad.is_err());
         assert!(serde_json::from_value::<Quality>(serde_json::json!({ "kind": "nope" })).is_err());
         let q: Quality = serde_json::from_value(serde_json::json!({ "kind": "grasp" })).unwrap();
-        assert_eq!(q, Quality::Grasp { remesh: RemeshStageParams::default(), grasp: GraspParams::default() });
+        assert_eq!(
+            q,
+            Quality::Grasp { remesh: RemeshStageParams::default(), grasp: GraspParams::default() }
+        );
     }
 
     /// Two separate solid boxes in a 12³ grid.
@@ -115,15 +123,18 @@ mod tests {
 
     #[test]
     fn components_count_the_remeshed_pieces() {
-        let q: Quality = serde_json::from_value(serde_json::json!({ "kind": "components" })).unwrap();
+        let q: Quality =
+            serde_json::from_value(serde_json::json!({ "kind": "components" })).unwrap();
         assert_eq!(q.evaluate(&two_boxes(), 0, 0), 2.0);
         assert_eq!(q.evaluate(&Grid::new(8), 0, 0), 0.0);
     }
 
     #[test]
     fn grasp_quality_is_deterministic_and_in_range() {
-        let q: Quality =
-            serde_json::from_value(serde_json::json!({ "kind": "grasp", "grasp": { "grasps": 5 } })).unwrap();
+        let q: Quality = serde_json::from_value(
+            serde_json::json!({ "kind": "grasp", "grasp": { "grasps": 5 } }),
+        )
+        .unwrap();
         let mut g = Grid::new(12);
         for z in 3..9 {
             for y in 4..8 {

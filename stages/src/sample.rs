@@ -50,8 +50,9 @@ impl StageKind for Sample {
 
     fn run(p: &Self::Params, ctx: &Context) -> Result<Outputs, StageError> {
         let ck = read_checkpoint(ctx.file("checkpoint")?, "checkpoint")?;
-        let mut trainer = Trainer::from_checkpoint(&ck, ctx.seed(), &TrainConfig::default(), p.device.device()?)
-            .map_err(StageError::other)?;
+        let mut trainer =
+            Trainer::from_checkpoint(&ck, ctx.seed(), &TrainConfig::default(), p.device.device()?)
+                .map_err(StageError::other)?;
         let n = ck.architecture.resolution;
         let per = n * n * n;
         ctx.progress().set_total(p.count as u64);
@@ -60,15 +61,21 @@ impl StageKind for Sample {
         let mut start = 0usize;
         while start < p.count as usize {
             let k = chunk.min(p.count as usize - start);
-            let values = trainer.sample_range(start, k, p.batch_size, ctx.seed()).map_err(StageError::other)?;
+            let values = trainer
+                .sample_range(start, k, p.batch_size, ctx.seed())
+                .map_err(StageError::other)?;
             for (i, v) in values.chunks(per).enumerate() {
                 let id = (start + i) as u32;
-                grids.push((id, Grid::from_vec(n, v.to_vec()).expect("res³ values: this is a bug in pipeline")));
+                grids.push((
+                    id,
+                    Grid::from_vec(n, v.to_vec()).expect("res³ values: this is a bug in pipeline"),
+                ));
             }
             ctx.progress().advance(k as u64);
             start += k;
         }
-        let table = Voxels::Density { resolution: n, grids }.to_table().map_err(StageError::other)?;
+        let table =
+            Voxels::Density { resolution: n, grids }.to_table().map_err(StageError::other)?;
         Ok(Outputs::from([("voxels".to_string(), Artifact::Table(table))]))
     }
 }

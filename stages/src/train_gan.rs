@@ -31,7 +31,10 @@ pub enum DeviceKind {
 impl DeviceKind {
     pub(crate) fn validate(self, path: &str) -> Result<(), ParamError> {
         if self == DeviceKind::Cuda && !cfg!(feature = "cuda") {
-            return Err(ParamError::new(path, "device `cuda` needs a build with the `cuda` feature"));
+            return Err(ParamError::new(
+                path,
+                "device `cuda` needs a build with the `cuda` feature",
+            ));
         }
         Ok(())
     }
@@ -120,9 +123,17 @@ impl TrainGanParams {
 }
 
 /// Checks shared by the training kinds.
-pub(crate) fn validate_optimizer(batch_size: usize, lr_g: f64, lr_d: f64, gate: f64) -> Result<(), ParamError> {
+pub(crate) fn validate_optimizer(
+    batch_size: usize,
+    lr_g: f64,
+    lr_d: f64,
+    gate: f64,
+) -> Result<(), ParamError> {
     if batch_size < 2 {
-        return Err(ParamError::new("batch_size", "must be at least 2 (minibatch discrimination needs pairs)"));
+        return Err(ParamError::new(
+            "batch_size",
+            "must be at least 2 (minibatch discrimination needs pairs)",
+        ));
     }
     for (name, lr) in [("lr_g", lr_g), ("lr_d", lr_d)] {
         if !(lr.is_finite() && lr > 0.0) {
@@ -218,16 +229,27 @@ impl StageKind for TrainGan {
         Port::optional("resume", CHECKPOINT, "a checkpoint to continue from"),
     ];
     const OUTPUTS: &'static [Port] = &[
-        Port::new("checkpoint", CHECKPOINT, "weights, batch-norm statistics, Adam state, iteration"),
+        Port::new(
+            "checkpoint",
+            CHECKPOINT,
+            "weights, batch-norm statistics, Adam state, iteration",
+        ),
         Port::new("log", LOG, "one row per iteration"),
     ];
 
     fn validate(p: &Self::Params) -> Result<(), ParamError> {
         validate_optimizer(p.batch_size, p.lr_g, p.lr_d, p.d_accuracy_gate)?;
         if p.g_widths.is_empty() || p.g_widths.len() != p.d_widths.len() {
-            return Err(ParamError::new("g_widths", "g_widths and d_widths need the same, non-zero number of entries"));
+            return Err(ParamError::new(
+                "g_widths",
+                "g_widths and d_widths need the same, non-zero number of entries",
+            ));
         }
-        for (name, v) in [("z_dim", p.z_dim), ("mbd_kernels", p.mbd_kernels), ("mbd_kernel_dim", p.mbd_kernel_dim)] {
+        for (name, v) in [
+            ("z_dim", p.z_dim),
+            ("mbd_kernels", p.mbd_kernels),
+            ("mbd_kernel_dim", p.mbd_kernel_dim),
+        ] {
             if v == 0 {
                 return Err(ParamError::new(name, "must be positive"));
             }
@@ -253,7 +275,8 @@ impl StageKind for TrainGan {
                         requested: describe(&arch),
                     }));
                 }
-                Trainer::from_checkpoint(&ck, ctx.seed(), &config, device).map_err(StageError::other)?
+                Trainer::from_checkpoint(&ck, ctx.seed(), &config, device)
+                    .map_err(StageError::other)?
             }
             None => {
                 arch.check().map_err(|e| StageError::bad_input("data", e))?;

@@ -65,8 +65,11 @@ fn every_bad_fixture_is_refused_with_its_message() {
             if !r.stderr.contains(&format!(" --> {name}:{at}\n")) {
                 problems.push(format!("no position {name}:{at}"));
             }
-            // The offending line is shown with a caret.
-            if !r.stderr.contains(" | ") || !r.stderr.contains('^') {
+            // The offending line is shown with a caret (unless the position is the end of
+            // the file, past its last line).
+            let line: usize = at.split(':').next().and_then(|l| l.parse().ok()).unwrap_or(0);
+            let past_end = line > text.lines().count();
+            if !past_end && (!r.stderr.contains(" | ") || !r.stderr.contains('^')) {
                 problems.push("no source line with a caret".into());
             }
         }

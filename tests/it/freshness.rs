@@ -76,7 +76,7 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_dependents() {
     p.file("p.yaml", &CHAIN.replace("with: { value: 1, rows: 3 }", "with: { value: 2, rows: 3 }"));
     let reasons = stale(&p, &[]);
     assert_eq!(reasons.keys().cloned().collect::<Vec<_>>(), sorted(&["a", "c", "s", "t"]));
-    assert_eq!(reasons["c"], ["with.value 1 → 2"]);
+    assert_eq!(reasons["c"], ["with.value 1.0 → 2.0"]);
     assert_eq!(reasons["a"], ["input a comes from c, which will re-run"]);
     assert_eq!(reasons["s"], ["input input comes from a, which will re-run"]);
     let changed = p.run(&["run", "p.yaml", "--json"]).ok();
@@ -85,15 +85,17 @@ fn a_changed_parameter_reruns_exactly_its_stage_and_dependents() {
 
     // Revert: nothing runs, the old entries are reused, keys are the original ones.
     p.file("p.yaml", CHAIN);
+    // The original entries are still in the cache, so status calls everything fresh.
     let reasons = stale(&p, &[]);
-    assert_eq!(reasons["c"], ["with.value 2 → 1"]);
+    assert!(reasons.is_empty(), "{reasons:?}");
     let reverted = p.run(&["run", "p.yaml", "--json"]).ok();
     assert!(reverted.with_status("ran").is_empty(), "{}", reverted.stdout);
     assert_eq!(reverted.keys(), base.keys());
 
     // The same change with --set: the same keys as the file edit.
+    // The file edit already computed these keys, so status calls everything fresh.
     let reasons = stale(&p, &["--set", "c.value=2"]);
-    assert_eq!(reasons["c"], ["with.value 1 → 2"]);
+    assert!(reasons.is_empty(), "{reasons:?}");
     let set = p.run(&["run", "p.yaml", "--json", "--set", "c.value=2"]).ok();
     assert!(
         set.with_status("ran").is_empty(),

@@ -6,4 +6,5 @@ mod cli;
 mod crash;
 mod freshness;
 mod parallel;
+mod pipelines;
 mod support;

@@ -12,8 +12,8 @@ name: fan
 stages:
   c: { kind: constant, with: { value: 3 } }
   s1: { kind: sleep, inputs: { input: c.value }, with: { ms: 300 } }
-  s2: { kind: sleep, inputs: { input: c.value }, with: { ms: 300 } }
-  s3: { kind: sleep, inputs: { input: c.value }, with: { ms: 300 } }
+  s2: { kind: sleep, inputs: { input: c.value }, with: { ms: 301 } }
+  s3: { kind: sleep, inputs: { input: c.value }, with: { ms: 302 } }
   total: { kind: sum, inputs: { x: s1.output, y: s2.output, z: s3.output } }
 ";
 

@@ -13,8 +13,8 @@
 
 use std::sync::Arc;
 
-use arrow::array::{Array, ArrayRef, AsArray, FixedSizeListArray, Float64Array, ListArray};
 use arrow::array::UInt32Array;
+use arrow::array::{Array, ArrayRef, AsArray, FixedSizeListArray, Float64Array, ListArray};
 use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field, Float64Type, Schema, UInt32Type};
 use arrow::record_batch::RecordBatch;
@@ -142,11 +142,7 @@ pub fn from_table(batch: &RecordBatch) -> Result<Vec<ContactSet>, ContactsError>
         let points = contacts.row(row).map_err(|m| fail(format!("contacts: {m}")))?;
         let mut dirs = normals.row(row).map_err(|m| fail(format!("normals: {m}")))?;
         if points.len() != dirs.len() {
-            return Err(fail(format!(
-                "{} contacts but {} normals",
-                points.len(),
-                dirs.len()
-            )));
+            return Err(fail(format!("{} contacts but {} normals", points.len(), dirs.len())));
         }
         if points.is_empty() {
             return Err(fail("no contacts".into()));
@@ -178,7 +174,10 @@ pub fn from_table(batch: &RecordBatch) -> Result<Vec<ContactSet>, ContactsError>
                     )));
                 }
                 if let Some(i) = f.iter().position(|x| !(x.is_finite() && *x >= 0.0)) {
-                    return Err(fail(format!("normal force {i} is {} (must be finite, ≥ 0)", f[i])));
+                    return Err(fail(format!(
+                        "normal force {i} is {} (must be finite, ≥ 0)",
+                        f[i]
+                    )));
                 }
                 f
             }
@@ -225,8 +224,10 @@ fn com_column(array: &ArrayRef) -> Result<(&FixedSizeListArray, &Float64Array), 
     if fixed.value_length() != 3 {
         return Err(wrong("com", array, EXPECTED));
     }
-    let values =
-        fixed.values().as_primitive_opt::<Float64Type>().ok_or_else(|| wrong("com", array, EXPECTED))?;
+    let values = fixed
+        .values()
+        .as_primitive_opt::<Float64Type>()
+        .ok_or_else(|| wrong("com", array, EXPECTED))?;
     Ok((fixed, values))
 }
 
@@ -247,8 +248,10 @@ impl<'a> PointLists<'a> {
         if inner.value_length() != 3 {
             return Err(wrong(name, array, EXPECTED));
         }
-        let flat =
-            inner.values().as_primitive_opt::<Float64Type>().ok_or_else(|| wrong(name, array, EXPECTED))?;
+        let flat = inner
+            .values()
+            .as_primitive_opt::<Float64Type>()
+            .ok_or_else(|| wrong(name, array, EXPECTED))?;
         Ok(Self { list, inner, flat })
     }
 

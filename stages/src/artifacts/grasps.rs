@@ -28,7 +28,8 @@ pub fn to_table(objects: &[ObjectQuality]) -> RecordBatch {
         .flat_map(|o| o.grasp_rows.iter().enumerate().map(|(i, g)| (o.object_id, i as u32, g)))
         .collect();
     let contacts: Vec<&[Vector3<f64>]> = rows.iter().map(|r| r.2.contacts.as_slice()).collect();
-    let normals: Vec<&[Vector3<f64>]> = rows.iter().map(|r| r.2.inward_normals.as_slice()).collect();
+    let normals: Vec<&[Vector3<f64>]> =
+        rows.iter().map(|r| r.2.inward_normals.as_slice()).collect();
     let fields = vec![
         Field::new("id", DataType::UInt32, false),
         Field::new("grasp", DataType::UInt32, false),

@@ -19,8 +19,13 @@ use arrow::record_batch::RecordBatch;
 use gan::LogRow;
 
 /// The log table of `rows`; `with_quality_std` adds the `quality_std` column.
-pub fn log_table(rows: &[LogRow], with_quality_std: bool) -> Result<RecordBatch, arrow::error::ArrowError> {
-    let f = |get: fn(&LogRow) -> f64| -> ArrayRef { Arc::new(Float64Array::from_iter_values(rows.iter().map(get))) };
+pub fn log_table(
+    rows: &[LogRow],
+    with_quality_std: bool,
+) -> Result<RecordBatch, arrow::error::ArrowError> {
+    let f = |get: fn(&LogRow) -> f64| -> ArrayRef {
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(get)))
+    };
     let mut fields = vec![
         Field::new("iteration", DataType::UInt64, false),
         Field::new("loss_d", DataType::Float64, false),

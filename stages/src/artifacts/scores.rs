@@ -34,8 +34,10 @@ pub fn to_table(ids: &[u32], scores: &[f64], details: Vec<(Field, ArrayRef)>) ->
         Field::new("id", DataType::UInt32, false),
         Field::new("score", DataType::Float64, false),
     ];
-    let mut columns: Vec<ArrayRef> =
-        vec![Arc::new(UInt32Array::from(ids.to_vec())), Arc::new(Float64Array::from(scores.to_vec()))];
+    let mut columns: Vec<ArrayRef> = vec![
+        Arc::new(UInt32Array::from(ids.to_vec())),
+        Arc::new(Float64Array::from(scores.to_vec())),
+    ];
     for (field, array) in details {
         fields.push(field);
         columns.push(array);
@@ -53,11 +55,12 @@ pub fn from_table(batch: &RecordBatch) -> Result<Vec<(u32, f64)>, ScoresError> {
         expected: "UInt32",
     })?;
     let scores = batch.column_by_name("score").ok_or(ScoresError::MissingColumn("score"))?;
-    let scores = scores.as_primitive_opt::<Float64Type>().ok_or_else(|| ScoresError::WrongType {
-        column: "score",
-        found: scores.data_type().to_string(),
-        expected: "Float64",
-    })?;
+    let scores =
+        scores.as_primitive_opt::<Float64Type>().ok_or_else(|| ScoresError::WrongType {
+            column: "score",
+            found: scores.data_type().to_string(),
+            expected: "Float64",
+        })?;
     (0..batch.num_rows())
         .map(|row| {
             if ids.is_null(row) || scores.is_null(row) {
