@@ -128,7 +128,7 @@ mod tests {
         let mut s = seed;
         for v in g.as_mut_slice() {
             s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            *v = (s >> 33) % 4 == 0;
+            *v = (s >> 33).is_multiple_of(4);
         }
         g
     }

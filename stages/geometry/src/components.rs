@@ -160,7 +160,7 @@ mod tests {
         let mut s = 12345u64;
         for i in 0..n * n * n {
             s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            g.as_mut_slice()[i] = (s >> 33) % 3 == 0;
+            g.as_mut_slice()[i] = (s >> 33).is_multiple_of(3);
         }
         for c in [Connectivity::Six, Connectivity::Eighteen, Connectivity::TwentySix] {
             assert_eq!(voxel_components(&g, c), bfs_components(&g, c));

@@ -149,7 +149,7 @@ pub fn from_table(batch: &RecordBatch) -> Result<Vec<ContactSet>, ContactsError>
         }
         for (i, n) in dirs.iter_mut().enumerate() {
             let len = n.norm();
-            if !(len > 1e-12) {
+            if len.is_nan() || len <= 1e-12 {
                 return Err(fail(format!("normal {i} has zero length")));
             }
             *n /= len;

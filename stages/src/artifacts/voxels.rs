@@ -297,7 +297,7 @@ mod tests {
             .map(|id| {
                 let mut g = Grid::<bool>::new(n);
                 for (i, v) in g.as_mut_slice().iter_mut().enumerate() {
-                    *v = (i as u32 * 7 + id) % 3 == 0;
+                    *v = (i as u32 * 7 + id).is_multiple_of(3);
                 }
                 (id * 10, g)
             })

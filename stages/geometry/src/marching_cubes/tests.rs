@@ -178,7 +178,7 @@ fn random_volumes_match_scikit_image() {
         let comps = mesh_components(&mesh);
         let u = |key: &str| row[key].as_u64().unwrap() as usize;
         assert_eq!(
-            (v, fc, chi as i64, comps),
+            (v, fc, chi, comps),
             (u("V"), u("F"), row["chi"].as_i64().unwrap(), u("components")),
             "volume {k}"
         );
