@@ -81,10 +81,6 @@ impl Cache {
         for sub in ["objects", "entries", "refs", "locks", "tmp"] {
             atomic::ensure_dir(&root.join(sub))?;
         }
-        if fresh {
-            let version = format!("{LAYOUT_VERSION}\n");
-            atomic::write_atomic(&root.join("tmp"), &root.join("VERSION"), version.as_bytes())?;
-        }
         let tmp = root.join("tmp");
         let active_path = tmp.join(".active");
         let active = lock::open_lock_file(&active_path)?;
@@ -94,6 +90,12 @@ impl Cache {
         // Converts an exclusive lock to shared, or waits for one: another `open` may hold the
         // lock exclusively for the short time it cleans.
         lock::lock_shared(&active, &active_path)?;
+        // Written only under the shared lock: a concurrent `open` that cleans `tmp/` would
+        // otherwise delete this temporary file before its rename.
+        if fresh {
+            let version = format!("{LAYOUT_VERSION}\n");
+            atomic::write_atomic(&tmp, &root.join("VERSION"), version.as_bytes())?;
+        }
         Ok(Cache { root, active: Arc::new(active) })
     }
 

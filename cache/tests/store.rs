@@ -388,3 +388,30 @@ fn gc_waits_for_key_lock_holders() {
         assert_eq!((report.entries_removed, report.objects_removed), (1, 1));
     });
 }
+
+/// Many openers racing on a fresh folder all succeed: the one that cleans `tmp/` must not delete
+/// another's half-written `VERSION` (a race CI once hit between two `pipeline run`s).
+#[test]
+fn concurrent_opens_of_a_fresh_cache_all_succeed() {
+    for round in 0..20 {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join(format!("cache-{round}"));
+        let barrier = std::sync::Barrier::new(8);
+        std::thread::scope(|s| {
+            let handles: Vec<_> = (0..8)
+                .map(|_| {
+                    s.spawn(|| {
+                        barrier.wait();
+                        Cache::open(&root).map(|_| ())
+                    })
+                })
+                .collect();
+            for h in handles {
+                h.join().unwrap().unwrap();
+            }
+        });
+        let version = std::fs::read_to_string(root.join("VERSION")).unwrap();
+        assert_eq!(version.trim(), cache::LAYOUT_VERSION.to_string());
+        assert!(tmp_files(&root).is_empty(), "{:?}", tmp_files(&root));
+    }
+}
