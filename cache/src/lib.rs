@@ -217,8 +217,12 @@ impl Cache {
         }
     }
 
-    /// Points the named ref at `key`.
+    /// Points the named ref at `key`. A ref that already points there is left alone, so a no-op
+    /// run writes nothing.
     pub fn put_ref(&self, name: &str, key: &Digest) -> Result<(), CacheError> {
+        if self.get_ref(name)? == Some(*key) {
+            return Ok(());
+        }
         let text = format!("{key}\n");
         atomic::write_atomic(&self.tmp_dir(), &self.ref_path(name), text.as_bytes())
     }

@@ -37,13 +37,35 @@ fn stale(p: &Project, extra: &[&str]) -> BTreeMap<String, Vec<String>> {
         .collect()
 }
 
+/// Every file under the cache folder with its length and modification time.
+fn cache_files(root: &std::path::Path) -> BTreeMap<String, (u64, std::time::SystemTime)> {
+    let mut files = BTreeMap::new();
+    let mut todo = vec![root.to_owned()];
+    while let Some(dir) = todo.pop() {
+        for item in std::fs::read_dir(&dir).unwrap() {
+            let path = item.unwrap().path();
+            let meta = std::fs::metadata(&path).unwrap();
+            if meta.is_dir() {
+                todo.push(path);
+            } else {
+                let name = path.strip_prefix(root).unwrap().display().to_string();
+                files.insert(name, (meta.len(), meta.modified().unwrap()));
+            }
+        }
+    }
+    files
+}
+
 #[test]
 fn second_run_is_all_cached() {
     let p = Project::new();
     p.file("p.yaml", CHAIN);
     let first = p.run(&["run", "p.yaml", "--json"]).ok();
     assert_eq!(first.with_status("ran"), sorted(&["a", "c", "d", "e", "s", "t"]));
+    let before = cache_files(&p.join(".pipeline"));
     let second = p.run(&["run", "p.yaml", "--json"]).ok();
+    // A no-op run writes nothing: every file keeps its length and modification time.
+    assert_eq!(cache_files(&p.join(".pipeline")), before);
     assert_eq!(second.with_status("cached"), sorted(&["a", "c", "d", "e", "s", "t"]));
     assert!(
         second.events().iter().all(|e| e["event"] != "start"),
