@@ -78,28 +78,42 @@ pub fn laplacian_smooth(mesh: &mut Mesh, p: &LaplacianParams) {
 }
 
 /// For every vertex u, the distinct vertices w such that some face runs u → w, as a CSR pair
-/// (offsets of length `n + 1`, sorted neighbor lists).
+/// (offsets of length `n + 1`, sorted neighbor lists). Built by counting into buckets, then
+/// sorting and deduplicating each (short) bucket.
 fn followers(mesh: &Mesh) -> (Vec<u32>, Vec<u32>) {
     let n = mesh.vertices.len();
-    let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(mesh.faces.len() * 3);
-    for f in &mesh.faces {
-        if f.iter().any(|&i| i as usize >= n) {
-            continue;
+    let valid = |f: &&[u32; 3]| f.iter().all(|&i| (i as usize) < n);
+    let mut counts = vec![0u32; n + 1];
+    for f in mesh.faces.iter().filter(valid) {
+        for &u in f {
+            counts[u as usize + 1] += 1;
         }
-        pairs.push((f[0], f[1]));
-        pairs.push((f[1], f[2]));
-        pairs.push((f[2], f[0]));
-    }
-    pairs.sort_unstable();
-    pairs.dedup();
-    let mut offsets = vec![0u32; n + 1];
-    for &(u, _) in &pairs {
-        offsets[u as usize + 1] += 1;
     }
     for i in 0..n {
-        offsets[i + 1] += offsets[i];
+        counts[i + 1] += counts[i];
     }
-    (offsets, pairs.into_iter().map(|(_, w)| w).collect())
+    let mut fill = counts.clone();
+    let mut raw = vec![0u32; counts[n] as usize];
+    for f in mesh.faces.iter().filter(valid) {
+        for (u, w) in [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])] {
+            raw[fill[u as usize] as usize] = w;
+            fill[u as usize] += 1;
+        }
+    }
+    let mut offsets = vec![0u32; n + 1];
+    let mut neighbors = Vec::with_capacity(raw.len());
+    for u in 0..n {
+        let bucket = &mut raw[counts[u] as usize..counts[u + 1] as usize];
+        bucket.sort_unstable();
+        let before = neighbors.len();
+        for (i, &w) in bucket.iter().enumerate() {
+            if i == 0 || bucket[i - 1] != w {
+                neighbors.push(w);
+            }
+        }
+        offsets[u + 1] = offsets[u] + (neighbors.len() - before) as u32;
+    }
+    (offsets, neighbors)
 }
 
 fn det(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> f64 {
@@ -259,5 +273,30 @@ mod tests {
         };
         laplacian_smooth(&mut flat, &LaplacianParams::default());
         assert!(flat.vertices.iter().flatten().all(|x| x.is_finite()));
+    }
+
+    #[test]
+    fn followers_match_a_naive_set_construction() {
+        // A pseudo-random face soup with repeated pairs, isolated vertices and a bad index.
+        let n = 40u32;
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 33) % u64::from(n)) as u32
+        };
+        let mut faces: Vec<[u32; 3]> = (0..150).map(|_| [next(), next(), next()]).collect();
+        faces.push([0, 1, n + 5]);
+        let mesh = Mesh { vertices: vec![[0.0; 3]; n as usize], faces: faces.clone() };
+        let (offsets, neighbors) = followers(&mesh);
+        let mut want = vec![std::collections::BTreeSet::new(); n as usize];
+        for f in faces.iter().filter(|f| f.iter().all(|&i| i < n)) {
+            want[f[0] as usize].insert(f[1]);
+            want[f[1] as usize].insert(f[2]);
+            want[f[2] as usize].insert(f[0]);
+        }
+        for (u, set) in want.iter().enumerate() {
+            let got = &neighbors[offsets[u] as usize..offsets[u + 1] as usize];
+            assert_eq!(got, set.iter().copied().collect::<Vec<_>>().as_slice(), "vertex {u}");
+        }
     }
 }

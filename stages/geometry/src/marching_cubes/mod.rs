@@ -29,26 +29,63 @@ pub fn marching_cubes(grid: &Grid<f32>, level: f32, pad: usize) -> Mesh {
         return Mesh::default();
     }
     let vals = padded_values(grid, level, pad);
+    let inside: Vec<u8> = vals.iter().map(|&v| u8::from(v > 0.0)).collect();
     let mut mesher = Mesher::new(m, pad as f32);
     let mut corner = [0f32; 8];
     for z in 0..m - 1 {
         mesher.next_layer(z);
         for y in 0..m - 1 {
+            // The four grid rows the cubes of this row touch; a column code holds their
+            // inside bits at one x (bit 0: (y, z), 1: (y+1, z), 2: (y, z+1), 3: (y+1, z+1)).
+            let rows = [
+                m * (y + m * z),
+                m * (y + 1 + m * z),
+                m * (y + m * (z + 1)),
+                m * (y + 1 + m * (z + 1)),
+            ];
+            let column = |x: usize| {
+                inside[rows[0] + x]
+                    | inside[rows[1] + x] << 1
+                    | inside[rows[2] + x] << 2
+                    | inside[rows[3] + x] << 3
+            };
+            let mut left = column(0);
             for x in 0..m - 1 {
-                let mut cfg = 0usize;
-                for (i, &(dx, dy, dz)) in CORNER_OFFSETS.iter().enumerate() {
-                    let v = vals[(x + dx) + m * ((y + dy) + m * (z + dz))];
-                    corner[i] = v;
-                    cfg |= usize::from(v > 0.0) << i;
-                }
+                let right = column(x + 1);
+                let cfg = usize::from(LEFT_CORNERS[left as usize] | RIGHT_CORNERS[right as usize]);
+                left = right;
                 if cfg == 0 || cfg == 255 {
                     continue;
+                }
+                for (i, &(dx, dy, dz)) in CORNER_OFFSETS.iter().enumerate() {
+                    corner[i] = vals[(x + dx) + m * ((y + dy) + m * (z + dz))];
                 }
                 mesher.cube([x, y, z], cfg, &corner);
             }
         }
     }
     mesher.mesh
+}
+
+/// The cube configuration bits of a column code on the cube's low-x side (corners 0, 3, 4, 7)
+/// and on its high-x side (corners 1, 2, 5, 6).
+const LEFT_CORNERS: [u8; 16] = column_bits([0, 3, 4, 7]);
+const RIGHT_CORNERS: [u8; 16] = column_bits([1, 2, 5, 6]);
+
+const fn column_bits(corners: [u8; 4]) -> [u8; 16] {
+    let mut table = [0u8; 16];
+    let mut code = 0;
+    while code < 16 {
+        let mut bit = 0;
+        while bit < 4 {
+            if code & (1 << bit) != 0 {
+                table[code] |= 1 << corners[bit];
+            }
+            bit += 1;
+        }
+        code += 1;
+    }
+    table
 }
 
 /// Corner i of a cube sits at the cube origin plus `CORNER_OFFSETS[i]`.
