@@ -39,7 +39,9 @@ impl StageKind for GraspQuality {
     }
 
     fn run(params: &GraspParams, ctx: &Context) -> Result<Outputs, StageError> {
-        let objects = meshes::from_table(ctx.table("meshes")?).map_err(|e| e.at_port("meshes"))?;
+        // A mesh with NaN coordinates scores 0 with its reason instead of failing the table.
+        let objects = meshes::from_table_allowing_non_finite(ctx.table("meshes")?)
+            .map_err(|e| e.at_port("meshes"))?;
         let progress = ctx.progress();
         progress.set_total(objects.len() as u64);
         let seed = ctx.seed();
@@ -138,6 +140,22 @@ mod tests {
             + (xyz.value(2) - 16.0).powi(2))
         .sqrt();
         assert!((r - 10.0).abs() < 0.1, "radius {r}");
+    }
+
+    #[test]
+    fn a_non_finite_mesh_scores_zero_with_its_reason_and_the_rest_are_scored() {
+        let sphere = icosphere(10.0, [16.0; 3], 3);
+        let mut broken = sphere.clone();
+        broken.vertices[5][1] = f32::NAN;
+        let out =
+            run(&[(1, broken), (2, sphere)], serde_json::json!({ "samples": 5, "grasps": 2 }));
+        let s = table(&out, "scores");
+        let score = s.column_by_name("score").unwrap().as_primitive::<Float64Type>();
+        assert_eq!(score.value(0), 0.0);
+        assert!(score.value(1) > 0.0);
+        let reason = s.column_by_name("reason").unwrap().as_string::<i32>();
+        assert_eq!(reason.value(0), "non-finite vertex coordinates");
+        assert!(reason.is_null(1));
     }
 
     #[test]

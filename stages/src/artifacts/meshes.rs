@@ -7,7 +7,9 @@
 //! | `faces` | `list<fixed_size_list<uint32, 3>>` | vertex indices of each triangle, in range |
 //! | `name` (optional) | `utf8` | where the mesh came from, e.g. the file stem for `load_meshes` |
 //!
-//! Reading validates every row: indices in range, coordinates finite; errors name the row and id.
+//! Reading validates every row: indices in range, coordinates finite (except through
+//! [`from_table_allowing_non_finite`], for consumers that score such meshes); errors name the row
+//! and id.
 
 use std::sync::Arc;
 
@@ -120,6 +122,19 @@ fn list_column(item: DataType, lengths: impl Iterator<Item = usize>, flat: Array
 
 /// Read and validate a meshes table.
 pub fn from_table(batch: &RecordBatch) -> Result<Vec<(u32, Mesh)>, MeshesError> {
+    read(batch, true)
+}
+
+/// Read a meshes table, validating everything but the finiteness of coordinates: for a consumer
+/// that scores such a mesh itself (`grasp_quality` gives it 0 with a reason) instead of refusing
+/// the whole table.
+pub fn from_table_allowing_non_finite(
+    batch: &RecordBatch,
+) -> Result<Vec<(u32, Mesh)>, MeshesError> {
+    read(batch, false)
+}
+
+fn read(batch: &RecordBatch, finite: bool) -> Result<Vec<(u32, Mesh)>, MeshesError> {
     let ids = column(batch, "id")?;
     let ids = ids.as_primitive_opt::<UInt32Type>().ok_or_else(|| wrong("id", ids, "UInt32"))?;
     let vertices = triples::<Float32Type>(batch, "vertices", "List(FixedSizeList(3 x Float32))")?;
@@ -137,7 +152,8 @@ pub fn from_table(batch: &RecordBatch) -> Result<Vec<(u32, Mesh)>, MeshesError> 
             vertices: v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
             faces: f.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
         };
-        if let Some(i) = mesh.vertices.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+        let non_finite = |p: &[f32; 3]| p.iter().any(|c| !c.is_finite());
+        if let Some(i) = mesh.vertices.iter().position(non_finite).filter(|_| finite) {
             return Err(fail(format!("vertex {i} is not finite: {:?}", mesh.vertices[i])));
         }
         let count = mesh.vertices.len();
