@@ -72,7 +72,7 @@ def dvc_fan(n):
     lines += [
         "      cmd: cat root.txt > leaf${item}.txt && echo ${item} >> leaf${item}.txt",
         "      deps: [root.txt]",
-        "      outs: [leaf${item}.txt]",
+        "      outs: [\"leaf${item}.txt\"]",
     ]
     leaf_files = ["leaf%d.txt" % i for i in range(leaves)]
     lines += [

@@ -17,15 +17,37 @@ stages:
   gan:
     kind: train_gan
     inputs: { data: prior.voxels }
-    with: { iterations: 150, batch_size: 16, z_dim: 32, g_widths: [32, 16, 8], d_widths: [8, 16, 32], mbd_kernels: 16, mbd_kernel_dim: 4 }
+    with:
+      iterations: 150
+      batch_size: 16
+      z_dim: 32
+      g_widths: [32, 16, 8]
+      d_widths: [8, 16, 32]
+      mbd_kernels: 16
+      mbd_kernel_dim: 4
+      # The paper's rates (0.0025 / 1e-5) are tuned for its 16x wider networks and thousands of
+      # iterations; at this size the discriminator never catches up and G stalls on grey noise.
+      lr_g: 0.001
+      lr_d: 0.0002
+      d_first_batch_norm: false
   pg:
     kind: pg_finetune
     inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
-    with: { iterations: 30, batch_size: 16, objective: minimize, quality: { kind: grasp } }
+    with: { iterations: 30, batch_size: 16, lr_g: 0.001, lr_d: 0.0002, objective: minimize, quality: { kind: grasp } }
   plain:
     kind: train_gan
     inputs: { data: prior.voxels, resume: gan.checkpoint }
-    with: { iterations: 30, batch_size: 16, z_dim: 32, g_widths: [32, 16, 8], d_widths: [8, 16, 32], mbd_kernels: 16, mbd_kernel_dim: 4 }
+    with:
+      iterations: 30
+      batch_size: 16
+      z_dim: 32
+      g_widths: [32, 16, 8]
+      d_widths: [8, 16, 32]
+      mbd_kernels: 16
+      mbd_kernel_dim: 4
+      lr_g: 0.001
+      lr_d: 0.0002
+      d_first_batch_norm: false
   sample_pg:
     kind: sample
     inputs: { checkpoint: pg.checkpoint }

@@ -44,10 +44,10 @@ fn tiny_settings(extra: &[&str]) -> Vec<String> {
         sets.extend(net.iter().map(|kv| format!("{stage}.{kv}")));
         sets.push(format!("{stage}.batch_size=2"));
     }
-    // `plain` resumes from `gan`: its iterations count on from there.
-    sets.extend(["gan.iterations=2", "plain.iterations=4"].map(String::from));
+    // `plain` resumes from `gan` and runs its iterations on top.
+    sets.extend(["gan.iterations=2", "plain.iterations=2"].map(String::from));
     sets.extend(
-        ["pg.iterations=4", "pg.batch_size=2", "sample_pg.count=3", "sample_plain.count=3"]
+        ["pg.iterations=2", "pg.batch_size=2", "sample_pg.count=3", "sample_plain.count=3"]
             .map(String::from),
     );
     sets.extend(extra.iter().map(|s| s.to_string()));

@@ -18,6 +18,7 @@ mod col;
 
 use crate::geom::Geometry;
 use col::{col2vol_block, vol2col_block, Block};
+#[cfg(not(feature = "openblas"))]
 use gemm::Parallelism;
 use rayon::prelude::*;
 
@@ -27,17 +28,108 @@ pub(crate) trait Elem:
 {
     const ZERO: Self;
     const ONE: Self;
+
+    /// Row-major CBLAS GEMM `c = a·b + beta·c` (the `openblas` feature).
+    ///
+    /// # Safety
+    /// As for `cblas_?gemm`: the pointers cover their matrices at the given leading dimensions.
+    #[cfg(feature = "openblas")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn cblas(
+        ta: bool,
+        tb: bool,
+        m: usize,
+        n: usize,
+        k: usize,
+        a: *const Self,
+        lda: usize,
+        b: *const Self,
+        ldb: usize,
+        beta: Self,
+        c: *mut Self,
+        ldc: usize,
+    );
 }
 
-impl Elem for f32 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
+#[cfg(feature = "openblas")]
+mod blas {
+    // `cblas-sys` declares the CBLAS functions; the system's libopenblas provides them.
+    #[link(name = "openblas")]
+    unsafe extern "C" {
+        /// OpenBLAS's own thread count; 1, since the kernels parallelize over the batch.
+        fn openblas_set_num_threads(n: std::os::raw::c_int);
+    }
+
+    /// Makes every OpenBLAS call single-threaded (once per process): each GEMM then runs one
+    /// sequential code path, as the determinism contract needs.
+    pub(super) fn single_threaded() {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        // SAFETY: a plain setter of OpenBLAS's global thread count.
+        ONCE.call_once(|| unsafe { openblas_set_num_threads(1) });
+    }
+
+    pub(super) fn trans(t: bool) -> cblas_sys::CBLAS_TRANSPOSE {
+        if t {
+            cblas_sys::CBLAS_TRANSPOSE::CblasTrans
+        } else {
+            cblas_sys::CBLAS_TRANSPOSE::CblasNoTrans
+        }
+    }
+
+    pub(super) fn int(v: usize) -> std::os::raw::c_int {
+        std::os::raw::c_int::try_from(v).expect("matrix dimension fits a C int")
+    }
 }
 
-impl Elem for f64 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
+macro_rules! elem {
+    ($t:ty, $gemm:ident) => {
+        impl Elem for $t {
+            const ZERO: Self = 0.0;
+            const ONE: Self = 1.0;
+
+            #[cfg(feature = "openblas")]
+            unsafe fn cblas(
+                ta: bool,
+                tb: bool,
+                m: usize,
+                n: usize,
+                k: usize,
+                a: *const Self,
+                lda: usize,
+                b: *const Self,
+                ldb: usize,
+                beta: Self,
+                c: *mut Self,
+                ldc: usize,
+            ) {
+                use blas::{int, trans};
+                blas::single_threaded();
+                // SAFETY: forwarded from the caller.
+                unsafe {
+                    cblas_sys::$gemm(
+                        cblas_sys::CBLAS_LAYOUT::CblasRowMajor,
+                        trans(ta),
+                        trans(tb),
+                        int(m),
+                        int(n),
+                        int(k),
+                        1.0,
+                        a,
+                        int(lda),
+                        b,
+                        int(ldb),
+                        beta,
+                        c,
+                        int(ldc),
+                    )
+                }
+            }
+        }
+    };
 }
+
+elem!(f32, cblas_sgemm);
+elem!(f64, cblas_dgemm);
 
 /// Number of groups the batch is split into for the weight gradient's reduction. It is a
 /// constant so that the summation order depends on the batch size only, never on the threads.
@@ -95,6 +187,26 @@ unsafe fn gemm_into<T: Elem>(
     lhs: Mat<T>,
     rhs: Mat<T>,
 ) {
+    #[cfg(feature = "openblas")]
+    {
+        // A `rows × cols` operand with unit column stride is "no transpose" at leading dimension
+        // `rs`; one with unit row stride is the transpose of a row-major matrix at `cs`. With a
+        // single row (or column) the unused stride is arbitrary, so the leading dimension is
+        // raised to what CBLAS requires.
+        let op = |x: Mat<T>, rows: usize, cols: usize| {
+            if x.cs == 1 && (rows <= 1 || x.rs as usize >= cols) {
+                (false, (x.rs as usize).max(cols).max(1))
+            } else {
+                (true, (x.cs as usize).max(rows).max(1))
+            }
+        };
+        let ((ta, lda), (tb, ldb)) = (op(lhs, m, k), op(rhs, k, n));
+        let beta = if accumulate { T::ONE } else { T::ZERO };
+        let ldc = dst_rs.max(n).max(1);
+        // SAFETY: forwarded from the caller; `m`, `n` or `k` zero is a no-op for CBLAS too.
+        unsafe { T::cblas(ta, tb, m, n, k, lhs.ptr, lda, rhs.ptr, ldb, beta, dst, ldc) };
+    }
+    #[cfg(not(feature = "openblas"))]
     // SAFETY: forwarded from the caller.
     unsafe {
         gemm::gemm(
