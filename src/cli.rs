@@ -93,9 +93,10 @@ pub enum Command {
         #[arg(long, value_enum, default_value_t = DagFormat::Text)]
         format: DagFormat,
     },
-    /// Copy one artifact out of the cache (Parquet; CSV when PATH ends in .csv; files as they are)
+    /// Copy one artifact out of the cache (Parquet; CSV when PATH ends in .csv; files as they are;
+    /// meshes as OBJ/PLY/STL files with --mesh-format)
     #[command(
-        after_help = "Example:\n  pipeline export pipelines/grasp.yaml quality_pg.scores -o scores.parquet"
+        after_help = "Examples:\n  pipeline export pipelines/grasp.yaml quality_pg.scores -o scores.parquet\n  pipeline export pipelines/grasp.yaml mesh_pg.meshes --mesh-format obj -o meshes/"
     )]
     Export {
         file: PathBuf,
@@ -103,6 +104,10 @@ pub enum Command {
         artifact: String,
         #[arg(short = 'o', long = "output", value_name = "PATH")]
         output: PathBuf,
+        /// Write a `meshes` artifact as one file per mesh (obj, ply or stl) into the folder PATH,
+        /// for trimesh, MeshLab or Blender
+        #[arg(long, value_name = "FORMAT")]
+        mesh_format: Option<String>,
         #[command(flatten)]
         set: SetArgs,
         #[command(flatten)]

@@ -33,8 +33,8 @@ pub fn dispatch(command: Command) -> Result<u8> {
             Stdout::default().line(&dag(&plan, format));
             Ok(exit::OK)
         }
-        Command::Export { file, artifact, output, set, cache } => {
-            export(&registry, &file, &artifact, &output, &set.set, &cache)
+        Command::Export { file, artifact, output, mesh_format, set, cache } => {
+            export(&registry, &file, &artifact, &output, mesh_format.as_deref(), &set.set, &cache)
         }
         Command::Stages { kind, json } => kinds::list(&registry, kind.as_deref(), json),
         Command::Exec { kind, inputs, set, seed, out } => {
@@ -248,6 +248,7 @@ fn export(
     file: &Path,
     artifact: &str,
     output: &Path,
+    mesh_format: Option<&str>,
     set: &[String],
     cache_args: &CacheArgs,
 ) -> Result<u8> {
@@ -270,6 +271,16 @@ fn export(
         ))
         .into());
     };
+    if let Some(f) = mesh_format.filter(|f| !stages::artifacts::meshes::is_export_format(f)) {
+        return Err(Usage(format!("unknown --mesh-format `{f}`: expected obj, ply or stl")).into());
+    }
+    if mesh_format.is_some() && ty.name != "meshes" {
+        return Err(Usage(format!(
+            "--mesh-format writes meshes, but `{artifact}` is a `{}` artifact",
+            ty.name
+        ))
+        .into());
+    }
     let cache = existing_cache(cache_args)?;
     let states =
         engine::assess(&plan, cache.as_ref(), &BTreeSet::new()).context("cannot read the cache")?;
@@ -285,6 +296,14 @@ fn export(
     let bytes = cache.get_object(&digest).with_context(|| {
         format!("cannot read `{artifact}`; run the pipeline again to recompute it")
     })?;
+    if let Some(format) = mesh_format {
+        let (batch, _) = engine::artifact::parquet_to_table(bytes)
+            .with_context(|| format!("cannot read `{artifact}` as a table"))?;
+        let written = stages::artifacts::meshes::export_files(&batch, output, format)
+            .map_err(|e| anyhow::anyhow!("cannot export `{artifact}`: {e}"))?;
+        eprintln!("wrote {} meshes into {}", written.len(), output.display());
+        return Ok(exit::OK);
+    }
     engine::exec::write_output(&bytes, &ty, output)
         .map_err(|e| anyhow::anyhow!("cannot write `{}`: {e}", output.display()))?;
     Ok(exit::OK)

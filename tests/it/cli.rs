@@ -100,6 +100,45 @@ fn export_copies_one_artifact_as_parquet_or_csv() {
 }
 
 #[test]
+fn export_writes_a_meshes_artifact_as_mesh_files() {
+    let p = Project::new();
+    p.file(
+        "m.yaml",
+        "name: m\nseed: 3\nstages:\n  prior: { kind: csg_prior, with: { count: 2, resolution: 16 } }\n  \
+         mesh: { kind: remesh, inputs: { voxels: prior.voxels } }\n",
+    );
+    p.run(&["run", "m.yaml", "-q"]).ok();
+    for format in ["obj", "ply", "stl"] {
+        let dir = format!("out-{format}");
+        p.run(&["export", "m.yaml", "mesh.meshes", "--mesh-format", format, "-o", &dir]).ok();
+        let mut files: Vec<String> = std::fs::read_dir(p.join(&dir))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        files.sort();
+        assert_eq!(files, [format!("000000.{format}"), format!("000001.{format}")]);
+    }
+    // An OBJ has one `v` line per vertex and one `f` line per face of a closed surface.
+    let obj = std::fs::read_to_string(p.join("out-obj/000000.obj")).unwrap();
+    let faces = obj.lines().filter(|l| l.starts_with("f ")).count();
+    let vertices = obj.lines().filter(|l| l.starts_with("v ")).count();
+    assert!(faces > 0 && vertices > 0, "{obj}");
+    assert_eq!(
+        vertices as i64 - faces as i64 / 2,
+        2,
+        "χ = V − E + F = V − F/2 = 2 for a sphere-like object"
+    );
+    // Usage errors: exit 2 before anything is written.
+    let r = p.run(&["export", "m.yaml", "mesh.meshes", "--mesh-format", "fbx", "-o", "x"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(r.stderr.contains("expected obj, ply or stl"), "{}", r.stderr);
+    let r = p.run(&["export", "m.yaml", "prior.voxels", "--mesh-format", "obj", "-o", "x"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(r.stderr.contains("is a `voxels` artifact"), "{}", r.stderr);
+    assert!(!p.join("x").exists());
+}
+
+#[test]
 fn exec_runs_one_kind_on_files() {
     let p = Project::new();
     p.file("p.yaml", CHAIN);

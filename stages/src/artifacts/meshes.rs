@@ -168,6 +168,27 @@ fn read(batch: &RecordBatch, finite: bool) -> Result<Vec<(u32, Mesh)>, MeshesErr
     Ok(out)
 }
 
+/// Write a meshes table as one file per mesh into `dir`, in `format` (`obj`, `ply` or `stl`),
+/// named after the `name` column when there is one and the id otherwise: what
+/// `pipeline export --mesh-format` does. Returns the paths written.
+pub fn export_files(
+    batch: &RecordBatch,
+    dir: &std::path::Path,
+    format: &str,
+) -> Result<Vec<std::path::PathBuf>, String> {
+    let format = geometry::export::Format::parse(format)
+        .ok_or_else(|| format!("unknown mesh format `{format}`: expected obj, ply or stl"))?;
+    let meshes = from_table(batch).map_err(|e| e.to_string())?;
+    let names = names(batch);
+    geometry::export::write_meshes(dir, format, &meshes, names.as_deref())
+        .map_err(|e| e.to_string())
+}
+
+/// Whether `text` names a format [`export_files`] writes.
+pub fn is_export_format(text: &str) -> bool {
+    geometry::export::Format::parse(text).is_some()
+}
+
 /// The optional `name` column, when present and of type utf8.
 pub fn names(batch: &RecordBatch) -> Option<Vec<String>> {
     let names = batch.column_by_name("name")?.as_string_opt::<i32>()?;
