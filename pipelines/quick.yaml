@@ -6,7 +6,7 @@
 #   pipeline run pipelines/quick.yaml          # again: nothing runs
 #   pipeline status pipelines/quick.yaml --set pg.iterations=40
 #
-# Smaller than the paper: 16x fewer GAN channels, z of 32, 512 prior objects, 150 + 30/30
+# Smaller than the paper: 16x fewer GAN channels, z of 32, 512 prior objects, 600 + 100/100
 # iterations at batch 16, 64 samples per branch.
 name: quick
 seed: 7
@@ -18,7 +18,7 @@ stages:
     kind: train_gan
     inputs: { data: prior.voxels }
     with:
-      iterations: 150
+      iterations: 600
       batch_size: 16
       z_dim: 32
       g_widths: [32, 16, 8]
@@ -33,12 +33,12 @@ stages:
   pg:
     kind: pg_finetune
     inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
-    with: { iterations: 30, batch_size: 16, lr_g: 0.001, lr_d: 0.0002, objective: minimize, quality: { kind: grasp } }
+    with: { iterations: 100, batch_size: 16, lr_g: 0.001, lr_d: 0.0002, objective: minimize, quality: { kind: grasp } }
   plain:
     kind: train_gan
     inputs: { data: prior.voxels, resume: gan.checkpoint }
     with:
-      iterations: 30
+      iterations: 100
       batch_size: 16
       z_dim: 32
       g_widths: [32, 16, 8]
