@@ -140,7 +140,17 @@ impl Generator {
 
     pub fn forward(&mut self, z: &Tensor, mode: Mode) -> Result<Tensor> {
         let n = z.dim(0)?;
-        let h = z.matmul(&self.fc_w.as_tensor().t()?)?.broadcast_add(self.fc_b.as_tensor())?;
+        let wt = self.fc_w.as_tensor().t()?;
+        let h = if matches!(mode, Mode::Eval) && n > 1 {
+            // One row at a time when sampling: the GEMM's blocking depends on the row count, and
+            // an object must not depend on the batch it was drawn in (1-ulp differences otherwise).
+            let rows =
+                (0..n).map(|i| z.narrow(0, i, 1)?.matmul(&wt)).collect::<Result<Vec<_>>>()?;
+            Tensor::cat(&rows, 0)?
+        } else {
+            z.matmul(&wt)?
+        };
+        let h = h.broadcast_add(self.fc_b.as_tensor())?;
         let mut h = h.reshape((n, self.g0, 4, 4, 4))?;
         let last = self.deconvs.len() - 1;
         h = bn_forward(&mut self.bns[0].1, &h, Activation::Relu, mode, false)?;
