@@ -15,17 +15,24 @@ stages:
     kind: voxelize
     inputs: { meshes: meshes.meshes }
     with: { resolution: 32, margin: 1, rotations: 0 }
+  data:
+    # The paper left three very thin KIT models in, voxelized into pieces, as bad data that raises
+    # the component count of the plain GAN. Ours voxelizes every KIT model into one solid, so the
+    # thin objects are made here; `--set data.count=0` trains on the meshes alone.
+    kind: thin_objects
+    inputs: { voxels: voxels.voxels }
+    with: { count: 3 }
   gan:
     kind: train_gan
-    inputs: { data: voxels.voxels }
+    inputs: { data: data.voxels }
     with: { iterations: 1000, batch_size: 64 }
   pg:
     kind: pg_finetune
-    inputs: { checkpoint: gan.checkpoint, data: voxels.voxels }
+    inputs: { checkpoint: gan.checkpoint, data: data.voxels }
     with: { iterations: 500, batch_size: 64, objective: minimize, quality: { kind: components } }
   plain:
     kind: train_gan
-    inputs: { data: voxels.voxels, resume: gan.checkpoint }
+    inputs: { data: data.voxels, resume: gan.checkpoint }
     with: { iterations: 500, batch_size: 64 }
   sample_pg:
     kind: sample

@@ -16,6 +16,7 @@ pub mod render;
 pub mod sample;
 mod series;
 pub mod summary;
+pub mod thin_objects;
 pub mod train_gan;
 pub mod voxelize;
 
@@ -36,6 +37,7 @@ pub fn registry() -> Registry {
     r.register::<sample::Sample>();
     r.register::<train_gan::TrainGan>();
     r.register::<summary::Summary>();
+    r.register::<thin_objects::ThinObjects>();
     r.register::<voxelize::Voxelize>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
