@@ -70,7 +70,8 @@ impl Default for PgFinetuneParams {
 impl StageKind for PgFinetune {
     type Params = PgFinetuneParams;
     const KIND: &'static str = "pg_finetune";
-    const VERSION: u32 = 1;
+    // 2: the log table lost its wall-time column.
+    const VERSION: u32 = 2;
     const DOC: &'static str =
         "policy-gradient finetune of a trained GAN by a black-box quality (Algorithm 1)";
     const INPUTS: &'static [Port] = &[

@@ -222,7 +222,8 @@ pub(crate) fn drive(
 impl StageKind for TrainGan {
     type Params = TrainGanParams;
     const KIND: &'static str = "train_gan";
-    const VERSION: u32 = 1;
+    // 2: the log table lost its wall-time column.
+    const VERSION: u32 = 2;
     const DOC: &'static str = "3D-DCGAN training on voxels (optionally resumed from a checkpoint)";
     const INPUTS: &'static [Port] = &[
         Port::new("data", VOXELS, "the training objects"),

@@ -86,6 +86,12 @@ fn train_then_resume_logs_the_iterations_and_equals_training_straight() {
     assert_eq!(iterations(&table(&resumed, "log")), [3, 4]);
     let straight = run::<TrainGan>(&tiny(4), vec![("data", prior(8))], 5);
     assert_eq!(file(&resumed, "checkpoint"), file(&straight, "checkpoint"));
+    // Both outputs of a run are byte-identical the second time (no wall times in the log).
+    let again = run::<TrainGan>(&tiny(2), vec![("data", prior(8))], 5);
+    assert_eq!(file(&again, "checkpoint"), file(&first, "checkpoint"));
+    let bytes =
+        |t: RecordBatch| engine::artifact::table_to_parquet(&t, &stages::artifacts::LOG).unwrap();
+    assert_eq!(bytes(table(&again, "log")), bytes(table(&first, "log")));
     // Another seed is another run.
     let other = run::<TrainGan>(&tiny(2), vec![("data", prior(8))], 6);
     assert_ne!(file(&other, "checkpoint"), file(&first, "checkpoint"));

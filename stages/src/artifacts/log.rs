@@ -9,7 +9,9 @@
 //! | `d_updated` | `bool` | whether the accuracy gate let the discriminator update |
 //! | `quality_mean` | `float64`, nullable | mean quality over the generated batch (null in plain training) |
 //! | `quality_std` | `float64`, nullable | its standard deviation (only written by `pg_finetune`) |
-//! | `seconds` | `float64` | wall time of the iteration |
+//!
+//! Wall times are not in the table (they would make two runs of one seed differ byte for byte);
+//! the stage's progress messages and the run's events carry them.
 
 use std::sync::Arc;
 
@@ -48,7 +50,5 @@ pub fn log_table(
         fields.push(Field::new("quality_std", DataType::Float64, true));
         columns.push(Arc::new(Float64Array::from_iter(rows.iter().map(|r| r.quality_std))));
     }
-    fields.push(Field::new("seconds", DataType::Float64, false));
-    columns.push(f(|r| r.seconds));
     RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)
 }
