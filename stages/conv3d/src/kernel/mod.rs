@@ -136,7 +136,12 @@ elem!(f64, cblas_dgemm);
 const WGRAD_GROUPS: usize = 8;
 
 /// Target size (elements) of one block of the col matrix.
+#[cfg(not(feature = "openblas"))]
 const BLOCK_ELEMS: usize = 64 * 1024;
+/// OpenBLAS packs its operands itself and does better with few large calls (1 M elements: 11%
+/// faster than 64 K on the 64→128 16³ layer, 4 M no better).
+#[cfg(feature = "openblas")]
+const BLOCK_ELEMS: usize = 1024 * 1024;
 
 /// At most this many columns (small-side voxels) per block.
 const BLOCK_COLS: usize = 2048;
