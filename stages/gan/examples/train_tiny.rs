@@ -49,9 +49,9 @@ fn main() {
         d_widths: vec![32, 64],
         mbd_kernels: 16,
         mbd_kernel_dim: 4,
-        d_first_batch_norm: true,
+        d_first_batch_norm: false,
     };
-    let config = TrainConfig { batch_size: 32, lr_g: 2.5e-3, lr_d: 1e-4, ..TrainConfig::default() };
+    let config = TrainConfig { batch_size: 32, lr_g: 1e-3, lr_d: 2e-4, ..TrainConfig::default() };
     let mut t = Trainer::new(arch, 7, &config, gan::Device::Cpu).expect("model");
     let mut log = String::from("iteration,loss_d,loss_g,d_real,d_fake,d_updated\n");
     for _ in 0..iterations {
