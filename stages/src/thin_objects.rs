@@ -9,6 +9,7 @@
 
 use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
 use geometry::Grid;
+use nalgebra::Vector3;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -40,31 +41,26 @@ pub fn thin_object(n: usize, k: u32, thickness: f64) -> Grid<bool> {
     let half = thickness / 2.0;
     let nf = n as f64;
     let turn = 0.13 * f64::from(k / 3);
-    let unit = |v: [f64; 3]| {
-        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        [v[0] / l, v[1] / l, v[2] / l]
-    };
-    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let axis = unit([1.0, 0.37 + turn, 0.21]);
-    let normal = unit([0.31, 0.77 + turn, 1.0]);
+    let axis = Vector3::new(1.0, 0.37 + turn, 0.21).normalize();
+    let normal = Vector3::new(0.31, 0.77 + turn, 1.0).normalize();
     let mut bits = vec![false; n * n * n];
     for z in 0..n {
         for y in 0..n {
             for x in 0..n {
-                let p = [x as f64 - c, y as f64 - c, z as f64 - c];
-                let r2 = dot(p, p);
+                let p = Vector3::new(x as f64 - c, y as f64 - c, z as f64 - c);
+                let r2 = p.norm_squared();
                 let inside = match k % 3 {
                     // A spherical shell.
                     0 => (r2.sqrt() - 0.38 * nf).abs() < half,
                     // A tube around a tilted axis.
                     1 => {
-                        let along = dot(p, axis);
+                        let along = p.dot(&axis);
                         let radial = (r2 - along * along).max(0.0).sqrt();
                         (radial - 0.3 * nf).abs() < half && along.abs() < 0.4 * nf
                     }
                     // A tilted disk.
                     _ => {
-                        let height = dot(p, normal);
+                        let height = p.dot(&normal);
                         height.abs() < half && (r2 - height * height) < (0.42 * nf).powi(2)
                     }
                 };

@@ -3,23 +3,17 @@
 
 use serde_json::Value;
 
-use crate::support::{Project, CHAIN};
+use crate::support::{read_table, Project, CHAIN};
 
 fn read_parquet_values(path: &std::path::Path) -> Vec<f64> {
-    use arrow::array::{Array, Float64Array};
-    let file = std::fs::File::open(path).unwrap();
-    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+    use arrow::array::AsArray;
+    let batch = read_table(path);
+    batch
+        .column_by_name("value")
         .unwrap()
-        .build()
-        .unwrap();
-    let mut out = Vec::new();
-    for batch in reader {
-        let batch = batch.unwrap();
-        let col =
-            batch.column_by_name("value").unwrap().as_any().downcast_ref::<Float64Array>().unwrap();
-        out.extend(col.values().iter().copied());
-    }
-    out
+        .as_primitive::<arrow::datatypes::Float64Type>()
+        .values()
+        .to_vec()
 }
 
 #[test]

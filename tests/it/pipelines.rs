@@ -4,7 +4,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use crate::support::Project;
+use crate::support::{read_table, Project};
 
 #[test]
 fn every_shipped_pipeline_checks() {
@@ -75,26 +75,17 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
         u32::from_be_bytes(png[20..24].try_into().unwrap()),
     );
     assert!(w >= 400 && h >= 300, "histogram is {w}x{h}");
-    let summary = read_parquet(&p.join(&format!("{results}/summary.parquet")));
+    let summary = read_table(&p.join(&format!("{results}/summary.parquet")));
     let columns: Vec<String> = summary.schema().fields().iter().map(|f| f.name().clone()).collect();
     for c in ["series", "n", "mean", "std", "median", "mode", "min", "max", "shift_std"] {
         assert!(columns.iter().any(|x| x == c), "summary lacks {c}: {columns:?}");
     }
     assert_eq!(summary.num_rows(), 2);
     for scores in ["scores_pg", "scores_plain"] {
-        let t = read_parquet(&p.join(&format!("{results}/{scores}.parquet")));
+        let t = read_table(&p.join(&format!("{results}/{scores}.parquet")));
         assert_eq!(t.num_rows(), 3, "{scores}");
         assert!(t.column_by_name("score").is_some(), "{scores}");
     }
-}
-
-fn read_parquet(path: &Path) -> arrow::record_batch::RecordBatch {
-    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let reader =
-        parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).unwrap();
-    let schema = reader.schema().clone();
-    let batches: Vec<_> = reader.build().unwrap().map(Result::unwrap).collect();
-    arrow::compute::concat_batches(&schema, &batches).unwrap()
 }
 
 #[test]

@@ -164,3 +164,11 @@ outputs:
   s.output: results/sums.parquet
   t.file: results/sums.txt
 ";
+
+/// A Parquet file written by the binary, as one table (through the engine's own reader).
+pub fn read_table(path: &Path) -> arrow::record_batch::RecordBatch {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    engine::artifact::parquet_to_table(bytes)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .0
+}
