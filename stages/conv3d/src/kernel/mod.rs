@@ -5,8 +5,8 @@
 //! `conv_fwd: y = W · col(x)`, `conv_bwd_data: x = col2vol(Wᵀ · y)` and
 //! `conv_bwd_weight: W = Σ_b y_b · col(x_b)ᵀ`.
 //! The col matrix is produced block by block (a row range times a slab of output planes, about
-//! [`BLOCK_ELEMS`] elements) into one reused scratch buffer per thread, so it stays in L2 and is
-//! never allocated whole.
+//! [`BLOCK_ELEMS`] elements) into one reused scratch buffer per thread, so it stays in L2 (with
+//! the `gemm` crate; OpenBLAS gets larger blocks) and is never allocated whole.
 //!
 //! Parallelism is over the batch: each rayon task takes a contiguous chunk of samples and runs
 //! single-threaded GEMMs. Every output element is computed by one sequential code path whose
