@@ -153,21 +153,31 @@ impl CustomOp2 for ConvOp {
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let g = self.g;
         let grad = grad.contiguous()?;
-        let (ga, gb) = match self.kind {
-            // a = x (big), b = w
-            Kind::Fwd => (
-                grad.apply_op2(b, ConvOp::bwd_data(g))?,
-                a.apply_op2(&grad, ConvOp::bwd_weight(g))?,
-            ),
-            // a = y (small), b = w; grad is big-shaped
-            Kind::BwdData => {
-                (grad.apply_op2(b, ConvOp::fwd(g))?, grad.apply_op2(a, ConvOp::bwd_weight(g))?)
-            }
-            // a = x (big), b = y (small); grad is weight-shaped
-            Kind::BwdWeight => {
-                (b.apply_op2(&grad, ConvOp::bwd_data(g))?, a.apply_op2(&grad, ConvOp::fwd(g))?)
-            }
+        // An argument that takes no gradient (a detached weight in the generator step, the
+        // real batch entering the discriminator) gets none: candle would compute it and throw
+        // it away, and at the paper's widths that is a twelfth of an iteration's GEMM work.
+        let want = |t: &Tensor| t.track_op();
+        let ga = if want(a) {
+            Some(match self.kind {
+                // a = x (big), b = w
+                Kind::Fwd => grad.apply_op2(b, ConvOp::bwd_data(g))?,
+                // a = y (small), b = w; grad is big-shaped
+                Kind::BwdData => grad.apply_op2(b, ConvOp::fwd(g))?,
+                // a = x (big), b = y (small); grad is weight-shaped
+                Kind::BwdWeight => b.apply_op2(&grad, ConvOp::bwd_data(g))?,
+            })
+        } else {
+            None
         };
-        Ok((Some(ga), Some(gb)))
+        let gb = if want(b) {
+            Some(match self.kind {
+                Kind::Fwd => a.apply_op2(&grad, ConvOp::bwd_weight(g))?,
+                Kind::BwdData => grad.apply_op2(a, ConvOp::bwd_weight(g))?,
+                Kind::BwdWeight => a.apply_op2(&grad, ConvOp::fwd(g))?,
+            })
+        } else {
+            None
+        };
+        Ok((ga, gb))
     }
 }

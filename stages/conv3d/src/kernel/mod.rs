@@ -258,12 +258,12 @@ pub(crate) fn conv_fwd<T: Elem>(x: &[T], w: &[T], g: &Geometry, n: usize) -> Vec
     let blocks = blocks(g);
     let per = samples_per_task(n);
     y.par_chunks_mut(per * y_len).zip(x.par_chunks(per * x_len)).for_each(|(ys, xs)| {
-        let mut buf = Vec::new();
+        let (mut buf, mut scratch) = (Vec::new(), Vec::new());
         for (yb, xb) in ys.chunks_exact_mut(y_len).zip(xs.chunks_exact(x_len)) {
             for b in &blocks {
                 let cols = b.planes.len() * plane;
                 buf.resize(b.rows.len() * cols, T::ZERO);
-                vol2col_block(xb, &mut buf, g, b);
+                vol2col_block(xb, &mut buf, g, b, &mut scratch);
                 let lhs = Mat { ptr: w[b.rows.start..].as_ptr(), rs: rows as isize, cs: 1 };
                 let rhs = Mat { ptr: buf.as_ptr(), rs: cols as isize, cs: 1 };
                 let dst = yb[b.planes.start * plane..].as_mut_ptr();
@@ -293,7 +293,7 @@ pub(crate) fn conv_bwd_data<T: Elem>(dy: &[T], w: &[T], g: &Geometry, n: usize) 
     let blocks = blocks(g);
     let per = samples_per_task(n);
     dx.par_chunks_mut(per * x_len).zip(dy.par_chunks(per * y_len)).for_each(|(xs, ys)| {
-        let mut buf = Vec::new();
+        let (mut buf, mut scratch) = (Vec::new(), Vec::new());
         for (xb, yb) in xs.chunks_exact_mut(x_len).zip(ys.chunks_exact(y_len)) {
             for b in &blocks {
                 let cols = b.planes.len() * plane;
@@ -307,7 +307,7 @@ pub(crate) fn conv_bwd_data<T: Elem>(dy: &[T], w: &[T], g: &Geometry, n: usize) 
                 unsafe {
                     gemm_into(b.rows.len(), cols, g.cout, buf.as_mut_ptr(), cols, false, lhs, rhs)
                 };
-                col2vol_block(&buf, xb, g, b);
+                col2vol_block(&buf, xb, g, b, &mut scratch);
             }
         }
     });
@@ -332,31 +332,36 @@ pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize
     let groups = n.div_ceil(per_group);
     let partials: Vec<Vec<T>> = (0..groups)
         .into_par_iter()
-        .map_init(Vec::new, |buf, group| {
-            let mut acc = vec![T::ZERO; w_len];
-            let samples = group * per_group..((group + 1) * per_group).min(n);
-            for b in &blocks {
-                let cols = b.planes.len() * plane;
-                buf.resize(b.rows.len() * cols, T::ZERO);
-                for s in samples.clone() {
-                    vol2col_block(&x[s * x_len..(s + 1) * x_len], buf, g, b);
-                    let yb = &dy[s * y_len..(s + 1) * y_len];
-                    let lhs = Mat {
-                        ptr: yb[b.planes.start * plane..].as_ptr(),
-                        rs: small as isize,
-                        cs: 1,
-                    };
-                    // col blockᵀ: element (c, r) lives at r·cols + c.
-                    let rhs = Mat { ptr: buf.as_ptr(), rs: 1, cs: cols as isize };
-                    let first = s == samples.start && b.planes.start == 0;
-                    let dst = acc[b.rows.start..].as_mut_ptr();
-                    // SAFETY: the slab of yb is cout×cols at row stride `small`, the block
-                    // transposed is cols×|rows|, dst is acc[:, rows] at row stride `rows`.
-                    unsafe { gemm_into(g.cout, b.rows.len(), cols, dst, rows, !first, lhs, rhs) };
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |(buf, scratch), group| {
+                let mut acc = vec![T::ZERO; w_len];
+                let samples = group * per_group..((group + 1) * per_group).min(n);
+                for b in &blocks {
+                    let cols = b.planes.len() * plane;
+                    buf.resize(b.rows.len() * cols, T::ZERO);
+                    for s in samples.clone() {
+                        vol2col_block(&x[s * x_len..(s + 1) * x_len], buf, g, b, scratch);
+                        let yb = &dy[s * y_len..(s + 1) * y_len];
+                        let lhs = Mat {
+                            ptr: yb[b.planes.start * plane..].as_ptr(),
+                            rs: small as isize,
+                            cs: 1,
+                        };
+                        // col blockᵀ: element (c, r) lives at r·cols + c.
+                        let rhs = Mat { ptr: buf.as_ptr(), rs: 1, cs: cols as isize };
+                        let first = s == samples.start && b.planes.start == 0;
+                        let dst = acc[b.rows.start..].as_mut_ptr();
+                        // SAFETY: the slab of yb is cout×cols at row stride `small`, the block
+                        // transposed is cols×|rows|, dst is acc[:, rows] at row stride `rows`.
+                        unsafe {
+                            gemm_into(g.cout, b.rows.len(), cols, dst, rows, !first, lhs, rhs)
+                        };
+                    }
                 }
-            }
-            acc
-        })
+                acc
+            },
+        )
         .collect();
     let mut parts = partials.into_iter();
     let mut total = parts.next().unwrap_or_else(|| vec![T::ZERO; w_len]);

@@ -62,3 +62,28 @@ fn conv_transpose3d_with_several_blocks() {
     assert!(rel_err(&values(&got), &want.data) < 1e-12);
     check_directional(&|x, w| conv_transpose3d(x, w, p).unwrap(), &x, &w, 43);
 }
+
+#[test]
+fn gan_geometry_at_the_specialized_widths() {
+    // Kernel 4, stride 2, padding 1 (the GAN's layers) with output rows 4, 8, 16 and 32 wide:
+    // the widths whose runs the kernels copy with compile-time lengths; 5 takes the general path.
+    for (i, ow) in [4usize, 5, 8, 16, 32].into_iter().enumerate() {
+        let seed = 50 + 10 * i as u64;
+        let x = random([2, 3, 4, 6, 2 * ow], seed);
+        let w = random([2, 3, 4, 4, 4], seed + 1);
+        let p = Conv3dParams { stride: 2, padding: 1 };
+        let want = naive::conv3d(&x, &w, 2, 1);
+        let got = conv3d(&tensor(&x, DType::F64), &tensor(&w, DType::F64), p).unwrap();
+        assert_eq!(got.dims(), want.dims, "width {ow}");
+        assert!(rel_err(&values(&got), &want.data) < 1e-12, "conv3d width {ow}");
+        check_directional(&|x, w| conv3d(x, w, p).unwrap(), &x, &w, seed + 2);
+
+        let xt = random([2, 2, 2, 3, ow], seed + 3);
+        let wt = random([2, 3, 4, 4, 4], seed + 4);
+        let pt = ConvTranspose3dParams { stride: 2, padding: 1, output_padding: 0 };
+        let want = naive::conv_transpose3d(&xt, &wt, 2, 1, 0);
+        let got = conv_transpose3d(&tensor(&xt, DType::F64), &tensor(&wt, DType::F64), pt).unwrap();
+        assert!(rel_err(&values(&got), &want.data) < 1e-12, "conv_transpose3d width {ow}");
+        check_directional(&|x, w| conv_transpose3d(x, w, pt).unwrap(), &xt, &wt, seed + 5);
+    }
+}
