@@ -3,7 +3,7 @@
 
 use candle_core::{DType, Device, Tensor, Var};
 use gan::batchnorm::{bn_act_composite, bn_act_train, Activation};
-use gan::mbd::mbd;
+use gan::mbd::{mbd, mbd_composite};
 use rand::Rng;
 
 fn random(shape: &[usize], seed: u64, dtype: DType) -> Tensor {
@@ -170,6 +170,44 @@ fn minibatch_discrimination_values_follow_the_definition() {
                 .sum::<f64>()
                 + bv[ib];
             assert!((out[i][a + ib] - o).abs() < 1e-12, "{} vs {o}", out[i][a + ib]);
+        }
+    }
+}
+
+#[test]
+fn minibatch_discrimination_fused_kernels_match_the_composition() {
+    // A = 700 rows of θ: several partial sums in the column-norm kernel.
+    let (n, a, b, c) = (5, 700, 4, 3);
+    for dtype in [DType::F64, DType::F32] {
+        let x = random(&[n, a], 22, dtype);
+        let theta = random(&[a, b, c], 23, dtype);
+        let ls = (random(&[b, c], 24, dtype) * 0.3).unwrap();
+        let bias = random(&[b], 25, dtype);
+        let r = random(&[n, a + b], 26, dtype);
+        let tol = if dtype == DType::F64 { 1e-10 } else { 1e-4 };
+        let mut results = Vec::new();
+        for fused in [true, false] {
+            let vars: Vec<Var> =
+                [&x, &theta, &ls, &bias].iter().map(|t| Var::from_tensor(t).unwrap()).collect();
+            let t: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+            let f = if fused { mbd } else { mbd_composite };
+            let out = f(&t[0], &t[1], &t[2], &t[3]).unwrap();
+            let grads = (&out * &r).unwrap().sum_all().unwrap().backward().unwrap();
+            let flat = |t: &Tensor| -> Vec<f64> {
+                t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+            };
+            let mut parts = vec![flat(&out)];
+            parts.extend(vars.iter().map(|v| flat(grads.get(v.as_tensor()).unwrap())));
+            results.push(parts);
+        }
+        for (part, (p, q)) in results[0].iter().zip(&results[1]).enumerate() {
+            assert_eq!(p.len(), q.len());
+            for (u, v) in p.iter().zip(q) {
+                assert!(
+                    (u - v).abs() <= tol * (1.0 + v.abs()),
+                    "{dtype:?} part {part}: {u} vs {v}"
+                );
+            }
         }
     }
 }
