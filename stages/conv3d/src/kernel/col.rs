@@ -208,11 +208,13 @@ impl Runs {
     }
 }
 
-/// Fills `col` (`rows × planes·plane`, row-major) with the block `b` of sample `x`'s col matrix.
+/// Fills the block `b` of sample `x`'s col matrix into `col`: `rows × planes·plane` values, row
+/// `i` at `col[i·ld..]` (`ld ≥ planes·plane`, so that several samples can share one buffer).
 /// `scratch` holds the phase volumes of one channel at a time.
 pub(crate) fn vol2col_block<T: Elem>(
     x: &[T],
     col: &mut [T],
+    ld: usize,
     g: &Geometry,
     b: &Block,
     scratch: &mut Vec<T>,
@@ -220,26 +222,30 @@ pub(crate) fn vol2col_block<T: Elem>(
     let [_, oh_n, ow_n] = g.small;
     let k = g.k;
     let ncols = b.planes.len() * oh_n * ow_n;
-    debug_assert_eq!(col.len(), b.rows.len() * ncols);
+    debug_assert!(
+        ld >= ncols && (b.rows.is_empty() || col.len() >= (b.rows.len() - 1) * ld + ncols)
+    );
     let ph = Phases::new(g, &b.planes);
     let runs = Runs { planes: b.planes.len(), rows: oh_n, n: ow_n, lh: ph.dims[1], lw: ph.dims[2] };
     let chan = g.big_len();
     let mut built = None;
-    for (row, out) in b.rows.clone().zip(col.chunks_exact_mut(ncols.max(1))) {
+    for (i, row) in b.rows.clone().enumerate() {
         let (ci, kd, kh, kw) = taps(row, k);
         if built != Some(ci) {
             ph.build(&x[ci * chan..(ci + 1) * chan], scratch);
             built = Some(ci);
         }
+        let out = &mut col[i * ld..i * ld + ncols];
         let src = &scratch[ph.window(g, kd, kh, kw)..];
         runs.dispatch(|s, d, n| out[d..d + n].copy_from_slice(&src[s..s + n]));
     }
 }
 
-/// The adjoint of [`vol2col_block`]: adds every entry of the block `col` into the voxel of `x`
-/// it was read from. `x` is accumulated into, not cleared.
+/// The adjoint of [`vol2col_block`]: adds every entry of the block in `col` (row `i` at
+/// `col[i·ld..]`) into the voxel of `x` it was read from. `x` is accumulated into, not cleared.
 pub(crate) fn col2vol_block<T: Elem>(
     col: &[T],
+    ld: usize,
     x: &mut [T],
     g: &Geometry,
     b: &Block,
@@ -248,12 +254,14 @@ pub(crate) fn col2vol_block<T: Elem>(
     let [_, oh_n, ow_n] = g.small;
     let k = g.k;
     let ncols = b.planes.len() * oh_n * ow_n;
-    debug_assert_eq!(col.len(), b.rows.len() * ncols);
+    debug_assert!(
+        ld >= ncols && (b.rows.is_empty() || col.len() >= (b.rows.len() - 1) * ld + ncols)
+    );
     let ph = Phases::new(g, &b.planes);
     let runs = Runs { planes: b.planes.len(), rows: oh_n, n: ow_n, lh: ph.dims[1], lw: ph.dims[2] };
     let chan = g.big_len();
     let mut open: Option<usize> = None;
-    for (row, src) in b.rows.clone().zip(col.chunks_exact(ncols.max(1))) {
+    for (i, row) in b.rows.clone().enumerate() {
         let (ci, kd, kh, kw) = taps(row, k);
         if open != Some(ci) {
             if let Some(prev) = open {
@@ -263,6 +271,7 @@ pub(crate) fn col2vol_block<T: Elem>(
             scratch.resize(ph.len(), T::ZERO);
             open = Some(ci);
         }
+        let src = &col[i * ld..i * ld + ncols];
         let dst = &mut scratch[ph.window(g, kd, kh, kw)..];
         runs.dispatch(|s, d, n| {
             for (o, &v) in dst[s..s + n].iter_mut().zip(&src[d..d + n]) {

@@ -146,25 +146,64 @@ const BLOCK_ELEMS: usize = 1024 * 1024;
 /// At most this many columns (small-side voxels) per block.
 const BLOCK_COLS: usize = 2048;
 
-/// The block sizes for a geometry: output planes per slab and col rows per block.
-fn block_shape(g: &Geometry) -> (usize, usize) {
-    let plane = (g.small[1] * g.small[2]).max(1);
-    let planes = (BLOCK_COLS / plane).max(1).min(g.small[0].max(1));
-    let rows = (BLOCK_ELEMS / (planes * plane)).max(16).min(g.col_rows().max(1));
-    (planes, rows)
+/// Samples whose small side has at most half this many voxels share their GEMMs: their col
+/// blocks sit side by side, so that the weight is packed once for the group and the GEMMs are
+/// wide enough (the 4³ layers have 64 columns per sample).
+const GROUP_COLS: usize = 1024;
+
+/// How the col matrix is cut: samples per GEMM group and the blocks of one sample.
+struct Plan {
+    group: usize,
+    blocks: Vec<Block>,
+    /// Voxels of one output plane.
+    plane: usize,
 }
 
-/// All blocks of the col matrix, slab-major (all row blocks of the first slab first).
-fn blocks(g: &Geometry) -> Vec<Block> {
-    let (sp, sr) = block_shape(g);
-    let (nplanes, nrows) = (g.small[0], g.col_rows());
-    let mut out = Vec::new();
+/// The plan for a geometry: it depends on the shapes alone, so results do not depend on the
+/// thread count.
+fn plan(g: &Geometry) -> Plan {
+    let plane = (g.small[1] * g.small[2]).max(1);
+    let small = g.small_len().max(1);
+    let group = if 2 * small <= GROUP_COLS { GROUP_COLS / small } else { 1 };
+    let nplanes = g.small[0];
+    let sp =
+        if group > 1 { nplanes.max(1) } else { (BLOCK_COLS / plane).max(1).min(nplanes.max(1)) };
+    let nrows = g.col_rows();
+    let sr = (BLOCK_ELEMS / (group * sp * plane)).max(16).min(nrows.max(1));
+    let mut blocks = Vec::new();
     for p0 in (0..nplanes).step_by(sp) {
         for r0 in (0..nrows).step_by(sr) {
-            out.push(Block { rows: r0..(r0 + sr).min(nrows), planes: p0..(p0 + sp).min(nplanes) });
+            blocks
+                .push(Block { rows: r0..(r0 + sr).min(nrows), planes: p0..(p0 + sp).min(nplanes) });
         }
     }
-    out
+    Plan { group, blocks, plane }
+}
+
+/// Copies the columns `cols` of plane slab `p0` of every sample in `ys` (each `(cout, small)`)
+/// side by side into `out` (`cout × ys.len()/y_len·cols`).
+fn gather<T: Elem>(ys: &[T], y_len: usize, g: &Geometry, p0: usize, cols: usize, out: &mut Vec<T>) {
+    let (small, samples) = (g.small_len(), ys.len() / y_len);
+    let ld = samples * cols;
+    out.resize(g.cout * ld, T::ZERO);
+    for (j, yb) in ys.chunks_exact(y_len).enumerate() {
+        for co in 0..g.cout {
+            let src = &yb[co * small + p0..co * small + p0 + cols];
+            out[co * ld + j * cols..co * ld + (j + 1) * cols].copy_from_slice(src);
+        }
+    }
+}
+
+/// The inverse of [`gather`]: scatters `buf` (`cout × samples·cols`) into the samples of `ys`.
+fn scatter<T: Elem>(buf: &[T], ys: &mut [T], y_len: usize, g: &Geometry, p0: usize, cols: usize) {
+    let (small, samples) = (g.small_len(), ys.len() / y_len);
+    let ld = samples * cols;
+    for (j, yb) in ys.chunks_exact_mut(y_len).enumerate() {
+        for co in 0..g.cout {
+            let dst = &mut yb[co * small + p0..co * small + p0 + cols];
+            dst.copy_from_slice(&buf[co * ld + j * cols..co * ld + (j + 1) * cols]);
+        }
+    }
 }
 
 /// A matrix operand: base pointer with row and column strides (in elements).
@@ -238,9 +277,11 @@ unsafe fn gemm_into<T: Elem>(
     }
 }
 
-/// Samples per rayon task: the batch split into one contiguous chunk per thread.
-fn samples_per_task(n: usize) -> usize {
-    n.div_ceil(rayon::current_num_threads().max(1)).max(1)
+/// Per-task scratch: the col block, the phase volumes, a gathered output block.
+type Scratch<T> = (Vec<T>, Vec<T>, Vec<T>);
+
+fn scratch<T>() -> Scratch<T> {
+    (Vec::new(), Vec::new(), Vec::new())
 }
 
 /// Convolution: `y_b = W · col(x_b)`; `x` is `(n, cin, big)`, `w` is `(cout, cin·k³)`, the
@@ -254,27 +295,40 @@ pub(crate) fn conv_fwd<T: Elem>(x: &[T], w: &[T], g: &Geometry, n: usize) -> Vec
     if y_len == 0 || x_len == 0 {
         return y;
     }
-    let plane = g.small[1] * g.small[2];
-    let blocks = blocks(g);
-    let per = samples_per_task(n);
-    y.par_chunks_mut(per * y_len).zip(x.par_chunks(per * x_len)).for_each(|(ys, xs)| {
-        let (mut buf, mut scratch) = (Vec::new(), Vec::new());
-        for (yb, xb) in ys.chunks_exact_mut(y_len).zip(xs.chunks_exact(x_len)) {
+    let Plan { group, blocks, plane } = plan(g);
+    y.par_chunks_mut(group * y_len).zip(x.par_chunks(group * x_len)).for_each_init(
+        scratch,
+        |(buf, phases, out), (ys, xs)| {
+            let samples = xs.len() / x_len;
             for b in &blocks {
                 let cols = b.planes.len() * plane;
-                buf.resize(b.rows.len() * cols, T::ZERO);
-                vol2col_block(xb, &mut buf, g, b, &mut scratch);
+                let ld = samples * cols;
+                buf.resize(b.rows.len() * ld, T::ZERO);
+                for (j, xb) in xs.chunks_exact(x_len).enumerate() {
+                    vol2col_block(xb, &mut buf[j * cols..], ld, g, b, phases);
+                }
                 let lhs = Mat { ptr: w[b.rows.start..].as_ptr(), rs: rows as isize, cs: 1 };
-                let rhs = Mat { ptr: buf.as_ptr(), rs: cols as isize, cs: 1 };
-                let dst = yb[b.planes.start * plane..].as_mut_ptr();
-                // SAFETY: W[:, rows] is cout×|rows| at row stride `rows`; buf is |rows|×cols;
-                // dst is the cout×cols slab of yb at row stride `small`.
-                unsafe {
-                    gemm_into(g.cout, cols, b.rows.len(), dst, small, b.rows.start > 0, lhs, rhs)
-                };
+                let rhs = Mat { ptr: buf.as_ptr(), rs: ld as isize, cs: 1 };
+                let first = b.rows.start == 0;
+                let p0 = b.planes.start * plane;
+                if samples == 1 {
+                    let dst = ys[p0..].as_mut_ptr();
+                    // SAFETY: W[:, rows] is cout×|rows| at row stride `rows`; buf is |rows|×cols;
+                    // dst is the cout×cols slab of ys at row stride `small`.
+                    unsafe { gemm_into(g.cout, cols, b.rows.len(), dst, small, !first, lhs, rhs) };
+                } else {
+                    out.resize(g.cout * ld, T::ZERO);
+                    // SAFETY: as above, with `out` the cout×ld block of the whole group.
+                    unsafe {
+                        gemm_into(g.cout, ld, b.rows.len(), out.as_mut_ptr(), ld, !first, lhs, rhs)
+                    };
+                    if b.rows.end == rows {
+                        scatter(out, ys, y_len, g, p0, cols);
+                    }
+                }
             }
-        }
-    });
+        },
+    );
     y
 }
 
@@ -289,34 +343,43 @@ pub(crate) fn conv_bwd_data<T: Elem>(dy: &[T], w: &[T], g: &Geometry, n: usize) 
     if y_len == 0 || x_len == 0 {
         return dx;
     }
-    let plane = g.small[1] * g.small[2];
-    let blocks = blocks(g);
-    let per = samples_per_task(n);
-    dx.par_chunks_mut(per * x_len).zip(dy.par_chunks(per * y_len)).for_each(|(xs, ys)| {
-        let (mut buf, mut scratch) = (Vec::new(), Vec::new());
-        for (xb, yb) in xs.chunks_exact_mut(x_len).zip(ys.chunks_exact(y_len)) {
+    let Plan { group, blocks, plane } = plan(g);
+    dx.par_chunks_mut(group * x_len).zip(dy.par_chunks(group * y_len)).for_each_init(
+        scratch,
+        |(buf, phases, gathered), (xs, ys)| {
+            let samples = ys.len() / y_len;
             for b in &blocks {
                 let cols = b.planes.len() * plane;
-                buf.resize(b.rows.len() * cols, T::ZERO);
+                let ld = samples * cols;
+                let p0 = b.planes.start * plane;
+                buf.resize(b.rows.len() * ld, T::ZERO);
                 // Wᵀ[rows, :]: element (r, co) lives at co·rows + r.
                 let lhs = Mat { ptr: w[b.rows.start..].as_ptr(), rs: 1, cs: rows as isize };
-                let rhs =
-                    Mat { ptr: yb[b.planes.start * plane..].as_ptr(), rs: small as isize, cs: 1 };
-                // SAFETY: Wᵀ[rows, :] is |rows|×cout, the slab of yb is cout×cols at row stride
-                // `small`, buf is |rows|×cols.
-                unsafe {
-                    gemm_into(b.rows.len(), cols, g.cout, buf.as_mut_ptr(), cols, false, lhs, rhs)
+                let rhs = if samples == 1 {
+                    Mat { ptr: ys[p0..].as_ptr(), rs: small as isize, cs: 1 }
+                } else {
+                    if b.rows.start == 0 {
+                        gather(ys, y_len, g, p0, cols, gathered);
+                    }
+                    Mat { ptr: gathered.as_ptr(), rs: ld as isize, cs: 1 }
                 };
-                col2vol_block(&buf, xb, g, b, &mut scratch);
+                // SAFETY: Wᵀ[rows, :] is |rows|×cout; rhs is cout×ld (the slab of one sample at
+                // row stride `small`, or the gathered group); buf is |rows|×ld.
+                unsafe {
+                    gemm_into(b.rows.len(), ld, g.cout, buf.as_mut_ptr(), ld, false, lhs, rhs)
+                };
+                for (j, xb) in xs.chunks_exact_mut(x_len).enumerate() {
+                    col2vol_block(&buf[j * cols..], ld, xb, g, b, phases);
+                }
             }
-        }
-    });
+        },
+    );
     dx
 }
 
 /// Adjoint of the convolution in its weight: `W = Σ_b dy_b · col(x_b)ᵀ`, the result is
-/// `(cout, cin·k³)`. Each block's rows are accumulated over the samples of a group before the
-/// next block, so that the accumulator block stays in cache.
+/// `(cout, cin·k³)`. Each block's rows are accumulated over the samples of a reduction group
+/// before the next block, so that the accumulator block stays in cache.
 pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize) -> Vec<T> {
     let (rows, small, x_len) = (g.col_rows(), g.small_len(), g.cin * g.big_len());
     let y_len = g.cout * small;
@@ -326,42 +389,43 @@ pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize
     if n == 0 || y_len == 0 || x_len == 0 {
         return vec![T::ZERO; w_len];
     }
-    let plane = g.small[1] * g.small[2];
-    let blocks = blocks(g);
-    let per_group = n.div_ceil(WGRAD_GROUPS);
+    let Plan { group, blocks, plane } = plan(g);
+    let per_group = n.div_ceil(WGRAD_GROUPS).max(group);
     let groups = n.div_ceil(per_group);
     let partials: Vec<Vec<T>> = (0..groups)
         .into_par_iter()
-        .map_init(
-            || (Vec::new(), Vec::new()),
-            |(buf, scratch), group| {
-                let mut acc = vec![T::ZERO; w_len];
-                let samples = group * per_group..((group + 1) * per_group).min(n);
-                for b in &blocks {
-                    let cols = b.planes.len() * plane;
-                    buf.resize(b.rows.len() * cols, T::ZERO);
-                    for s in samples.clone() {
-                        vol2col_block(&x[s * x_len..(s + 1) * x_len], buf, g, b, scratch);
-                        let yb = &dy[s * y_len..(s + 1) * y_len];
-                        let lhs = Mat {
-                            ptr: yb[b.planes.start * plane..].as_ptr(),
-                            rs: small as isize,
-                            cs: 1,
-                        };
-                        // col blockᵀ: element (c, r) lives at r·cols + c.
-                        let rhs = Mat { ptr: buf.as_ptr(), rs: 1, cs: cols as isize };
-                        let first = s == samples.start && b.planes.start == 0;
-                        let dst = acc[b.rows.start..].as_mut_ptr();
-                        // SAFETY: the slab of yb is cout×cols at row stride `small`, the block
-                        // transposed is cols×|rows|, dst is acc[:, rows] at row stride `rows`.
-                        unsafe {
-                            gemm_into(g.cout, b.rows.len(), cols, dst, rows, !first, lhs, rhs)
-                        };
+        .map_init(scratch, |(buf, phases, gathered), gi| {
+            let mut acc = vec![T::ZERO; w_len];
+            let samples = gi * per_group..((gi + 1) * per_group).min(n);
+            for b in &blocks {
+                let cols = b.planes.len() * plane;
+                let p0 = b.planes.start * plane;
+                for s0 in samples.clone().step_by(group) {
+                    let sub = s0..(s0 + group).min(samples.end);
+                    let ld = sub.len() * cols;
+                    buf.resize(b.rows.len() * ld, T::ZERO);
+                    for (j, s) in sub.clone().enumerate() {
+                        let xb = &x[s * x_len..(s + 1) * x_len];
+                        vol2col_block(xb, &mut buf[j * cols..], ld, g, b, phases);
                     }
+                    let ys = &dy[sub.start * y_len..sub.end * y_len];
+                    let lhs = if sub.len() == 1 {
+                        Mat { ptr: ys[p0..].as_ptr(), rs: small as isize, cs: 1 }
+                    } else {
+                        gather(ys, y_len, g, p0, cols, gathered);
+                        Mat { ptr: gathered.as_ptr(), rs: ld as isize, cs: 1 }
+                    };
+                    // col blockᵀ: element (c, r) lives at r·ld + c.
+                    let rhs = Mat { ptr: buf.as_ptr(), rs: 1, cs: ld as isize };
+                    let first = s0 == samples.start && b.planes.start == 0;
+                    let dst = acc[b.rows.start..].as_mut_ptr();
+                    // SAFETY: lhs is cout×ld, the block transposed is ld×|rows|, dst is
+                    // acc[:, rows] at row stride `rows`.
+                    unsafe { gemm_into(g.cout, b.rows.len(), ld, dst, rows, !first, lhs, rhs) };
                 }
-                acc
-            },
-        )
+            }
+            acc
+        })
         .collect();
     let mut parts = partials.into_iter();
     let mut total = parts.next().unwrap_or_else(|| vec![T::ZERO; w_len]);
