@@ -15,6 +15,21 @@ use clap::Parser;
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// `mi_option_purge_delay` in mimalloc's `mimalloc.h` (the v3 that `libmimalloc-sys` builds):
+/// how long freed memory stays committed before it is returned to the system (1000 ms by
+/// default in v3's `options.c`, −1 never). `libmimalloc-sys` has no constant for it.
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Keeps freed memory committed for the life of the process (unless `MIMALLOC_PURGE_DELAY` says
+/// otherwise): candle allocates a fresh buffer per op, and with mimalloc's default purging every
+/// large one comes back as page faults, 20% of a GAN training iteration at the paper's widths.
+fn retain_freed_memory() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+        // SAFETY: a plain setter of a process-wide allocator option, valid at any time.
+        unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) };
+    }
+}
+
 /// An invalid pipeline or bad usage: printed as is, exit code 2.
 #[derive(Debug)]
 pub struct Usage(pub String);
@@ -48,6 +63,7 @@ pub mod exit {
 }
 
 fn main() -> ExitCode {
+    retain_freed_memory();
     let cli = match cli::Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {
@@ -67,6 +83,24 @@ fn main() -> ExitCode {
                 eprintln!("  caused by: {cause}");
             }
             ExitCode::from(exit::INTERNAL)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_purge_delay_option_is_the_one_we_set() {
+        // SAFETY: plain getters and setters of allocator options.
+        let (before, after) = unsafe {
+            let before = libmimalloc_sys::mi_option_get(super::MI_OPTION_PURGE_DELAY);
+            super::retain_freed_memory();
+            (before, libmimalloc_sys::mi_option_get(super::MI_OPTION_PURGE_DELAY))
+        };
+        if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+            // 1000 ms is the default of exactly this option in mimalloc v3's options table.
+            assert_eq!(before, 1000, "option {} is not purge_delay", super::MI_OPTION_PURGE_DELAY);
+            assert_eq!(after, -1);
         }
     }
 }

@@ -7,8 +7,9 @@
 //! ```
 //!
 //! The allocator is mimalloc with purging disabled (`MIMALLOC_PURGE_DELAY=-1`, set by
-//! re-executing itself): candle allocates a fresh buffer per op, and returning pages to the
-//! system after each one costs page faults on the next.
+//! re-executing itself), as in the `pipeline` binary: candle allocates a fresh buffer per op,
+//! and returning pages to the system after each one costs page faults on the next (an
+//! iteration takes 11.5 s instead of 9.8 s with mimalloc's default delay).
 
 use std::process::Command;
 use std::time::Instant;

@@ -5,14 +5,17 @@
 //! `conv_fwd: y = W · col(x)`, `conv_bwd_data: x = col2vol(Wᵀ · y)` and
 //! `conv_bwd_weight: W = Σ_b y_b · col(x_b)ᵀ`.
 //! The col matrix is produced block by block (a row range times a slab of output planes, about
-//! [`BLOCK_ELEMS`] elements) into one reused scratch buffer per thread, so it stays in L2 (with
-//! the `gemm` crate; OpenBLAS gets larger blocks) and is never allocated whole.
+//! [`BLOCK_ELEMS`] elements) into one reused scratch buffer per task, so it stays in L2 (with
+//! the `gemm` crate; OpenBLAS gets larger blocks) and is never allocated whole. vol2col and
+//! col2vol go through per-channel phase volumes ([`col`]), so every tap copies contiguous runs.
 //!
-//! Parallelism is over the batch: each rayon task takes a contiguous chunk of samples and runs
-//! single-threaded GEMMs. Every output element is computed by one sequential code path whose
-//! order depends on the shapes alone, never on the thread count; the weight gradient, the only
-//! reduction over the batch, sums fixed groups of samples ([`WGRAD_GROUPS`], fixed by the batch
-//! size) and adds the group partials in group order.
+//! Parallelism is over the batch: each rayon task takes a group of samples and runs
+//! single-threaded GEMMs. Samples with small outputs (at most [`GROUP_COLS`]/2 voxels) form
+//! groups whose col blocks sit side by side in one GEMM: the weight is packed once per group
+//! and the GEMMs of the 4³ and 8³ layers get wide enough. Every output element is computed by
+//! one sequential code path whose order depends on the shapes alone, never on the thread count;
+//! the weight gradient, the only reduction over the batch, sums fixed groups of samples
+//! ([`WGRAD_GROUPS`], fixed by the batch size) and adds the group partials in group order.
 
 mod col;
 
