@@ -216,6 +216,39 @@ where
     (0..c).into_par_iter().map(|ch| (0..n).map(|i| f(i, ch)).sum::<f64>()).collect()
 }
 
+/// Accumulator lanes of [`lane_sum`]: independent partial sums, so that the additions do not
+/// wait on each other (a single running sum is bound by the latency of one add per element).
+const LANES: usize = 8;
+
+/// `Σ f(i)` over `0..len` in [`LANES`] interleaved partial sums (element `i` into lane
+/// `i mod LANES`), added up in lane order: a fixed order, whatever the thread count.
+#[inline]
+fn lane_sum<const K: usize>(len: usize, f: impl Fn(usize) -> [f64; K]) -> [f64; K] {
+    let mut acc = [[0f64; K]; LANES];
+    let full = len / LANES * LANES;
+    for base in (0..full).step_by(LANES) {
+        for (l, a) in acc.iter_mut().enumerate() {
+            let v = f(base + l);
+            for k in 0..K {
+                a[k] += v[k];
+            }
+        }
+    }
+    for (l, i) in (full..len).enumerate() {
+        let v = f(i);
+        for k in 0..K {
+            acc[l][k] += v[k];
+        }
+    }
+    let mut total = [0f64; K];
+    for a in &acc {
+        for k in 0..K {
+            total[k] += a[k];
+        }
+    }
+    total
+}
+
 impl CustomOp3 for BnAct {
     fn name(&self) -> &'static str {
         "batch-norm-act"
@@ -236,11 +269,14 @@ impl CustomOp3 for BnAct {
         let (n, c, s) = ncs(l1.shape());
         let m = (n * s) as f64;
         let chunk = |i: usize, ch: usize| &x[(i * c + ch) * s..(i * c + ch + 1) * s];
-        let sums = per_channel(n, c, |i, ch| chunk(i, ch).iter().map(|&v| v as f64).sum());
+        let sums = per_channel(n, c, |i, ch| {
+            let x = chunk(i, ch);
+            lane_sum(x.len(), |j| [x[j] as f64])[0]
+        });
         let mean: Vec<f64> = sums.iter().map(|v| v / m).collect();
         let sq = per_channel(n, c, |i, ch| {
-            let mu = mean[ch];
-            chunk(i, ch).iter().map(|&v| (v as f64 - mu).powi(2)).sum()
+            let (x, mu) = (chunk(i, ch), mean[ch]);
+            lane_sum(x.len(), |j| [(x[j] as f64 - mu).powi(2)])[0]
         });
         let var: Vec<f64> = sq.iter().map(|v| v / m).collect();
         let invstd: Vec<f64> = var.iter().map(|v| 1.0 / (v + EPS).sqrt()).collect();
@@ -291,17 +327,13 @@ impl CustomOp3 for BnAct {
                             let mut dg = 0f64;
                             for i in 0..n {
                                 let r = idx(i, ch);
-                                let mut cb = 0f32;
-                                let mut cg = 0f32;
-                                for ((&xv, &yv), &g) in
-                                    x[r.clone()].iter().zip(&y[r.clone()]).zip(&dy[r])
-                                {
-                                    let d = g * act.derivative_from_output(yv);
-                                    cb += d;
-                                    cg += d * (xv - mu) * inv;
-                                }
-                                db += cb as f64;
-                                dg += cg as f64;
+                                let (x, y, dy) = (&x[r.clone()], &y[r.clone()], &dy[r]);
+                                let [cb, cg] = lane_sum(x.len(), |j| {
+                                    let d = dy[j] * act.derivative_from_output(y[j]);
+                                    [d as f64, (d * (x[j] - mu) * inv) as f64]
+                                });
+                                db += cb;
+                                dg += cg;
                             }
                             (db, dg)
                         })

@@ -208,6 +208,17 @@ impl Runs {
     }
 }
 
+/// The phase volumes and runs of block `b`, and its columns; checks that a buffer of `len`
+/// values at row stride `ld` holds the block.
+fn setup(g: &Geometry, b: &Block, len: usize, ld: usize) -> (Phases, Runs, usize) {
+    let [_, oh_n, ow_n] = g.small;
+    let ncols = b.planes.len() * oh_n * ow_n;
+    debug_assert!(ld >= ncols && (b.rows.is_empty() || len >= (b.rows.len() - 1) * ld + ncols));
+    let ph = Phases::new(g, &b.planes);
+    let runs = Runs { planes: b.planes.len(), rows: oh_n, n: ow_n, lh: ph.dims[1], lw: ph.dims[2] };
+    (ph, runs, ncols)
+}
+
 /// Fills the block `b` of sample `x`'s col matrix into `col`: `rows × planes·plane` values, row
 /// `i` at `col[i·ld..]` (`ld ≥ planes·plane`, so that several samples can share one buffer).
 /// `scratch` holds the phase volumes of one channel at a time.
@@ -219,15 +230,8 @@ pub(crate) fn vol2col_block<T: Elem>(
     b: &Block,
     scratch: &mut Vec<T>,
 ) {
-    let [_, oh_n, ow_n] = g.small;
-    let k = g.k;
-    let ncols = b.planes.len() * oh_n * ow_n;
-    debug_assert!(
-        ld >= ncols && (b.rows.is_empty() || col.len() >= (b.rows.len() - 1) * ld + ncols)
-    );
-    let ph = Phases::new(g, &b.planes);
-    let runs = Runs { planes: b.planes.len(), rows: oh_n, n: ow_n, lh: ph.dims[1], lw: ph.dims[2] };
-    let chan = g.big_len();
+    let (ph, runs, ncols) = setup(g, b, col.len(), ld);
+    let (k, chan) = (g.k, g.big_len());
     let mut built = None;
     for (i, row) in b.rows.clone().enumerate() {
         let (ci, kd, kh, kw) = taps(row, k);
@@ -251,15 +255,8 @@ pub(crate) fn col2vol_block<T: Elem>(
     b: &Block,
     scratch: &mut Vec<T>,
 ) {
-    let [_, oh_n, ow_n] = g.small;
-    let k = g.k;
-    let ncols = b.planes.len() * oh_n * ow_n;
-    debug_assert!(
-        ld >= ncols && (b.rows.is_empty() || col.len() >= (b.rows.len() - 1) * ld + ncols)
-    );
-    let ph = Phases::new(g, &b.planes);
-    let runs = Runs { planes: b.planes.len(), rows: oh_n, n: ow_n, lh: ph.dims[1], lw: ph.dims[2] };
-    let chan = g.big_len();
+    let (ph, runs, ncols) = setup(g, b, col.len(), ld);
+    let (k, chan) = (g.k, g.big_len());
     let mut open: Option<usize> = None;
     for (i, row) in b.rows.clone().enumerate() {
         let (ci, kd, kh, kw) = taps(row, k);
