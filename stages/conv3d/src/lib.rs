@@ -22,7 +22,10 @@
 
 mod geom;
 mod kernel;
+mod matmul;
 mod op;
+
+pub use matmul::matmul;
 
 use candle_core::{bail, Result, Tensor};
 use geom::{conv_out_len, conv_transpose_out_len, Geometry};

@@ -46,7 +46,7 @@ pub fn mbd(x: &Tensor, theta: &Tensor, log_scale: &Tensor, bias: &Tensor) -> Res
     let theta = theta.reshape((a, b * c))?;
     let norm = col_norms(&theta)?.reshape((1, b * c))?;
     let scale = (log_scale.exp()?.reshape((1, b * c))? / norm)?;
-    let m = x.matmul(&theta)?.broadcast_mul(&scale)?.reshape((n, b, c))?;
+    let m = conv3d::matmul(x, &theta)?.broadcast_mul(&scale)?.reshape((n, b, c))?;
     let o = pair_closeness(&m)?.broadcast_add(&bias.reshape((1, b))?)?; // (N, B)
     Tensor::cat(&[x, &o], 1)
 }

@@ -144,11 +144,12 @@ impl Generator {
         let h = if matches!(mode, Mode::Eval) && n > 1 {
             // One row at a time when sampling: the GEMM's blocking depends on the row count, and
             // an object must not depend on the batch it was drawn in (1-ulp differences otherwise).
-            let rows =
-                (0..n).map(|i| z.narrow(0, i, 1)?.matmul(&wt)).collect::<Result<Vec<_>>>()?;
+            let rows = (0..n)
+                .map(|i| conv3d::matmul(&z.narrow(0, i, 1)?, &wt))
+                .collect::<Result<Vec<_>>>()?;
             Tensor::cat(&rows, 0)?
         } else {
-            z.matmul(&wt)?
+            conv3d::matmul(z, &wt)?
         };
         let h = h.broadcast_add(self.fc_b.as_tensor())?;
         let mut h = h.reshape((n, self.g0, 4, 4, 4))?;
@@ -248,7 +249,8 @@ impl Discriminator {
         }
         let h = h.flatten_from(1)?;
         let h = self.mbd.forward(&h, frozen)?;
-        let logits = h.matmul(&pick(&self.fc_w).t()?)?.broadcast_add(&pick(&self.fc_b))?;
+        let logits =
+            conv3d::matmul(&h, &pick(&self.fc_w).t()?)?.broadcast_add(&pick(&self.fc_b))?;
         logits.flatten_all()
     }
 

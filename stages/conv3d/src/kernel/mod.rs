@@ -211,10 +211,10 @@ fn scatter<T: Elem>(buf: &[T], ys: &mut [T], y_len: usize, g: &Geometry, p0: usi
 
 /// A matrix operand: base pointer with row and column strides (in elements).
 #[derive(Clone, Copy)]
-struct Mat<T> {
-    ptr: *const T,
-    rs: isize,
-    cs: isize,
+pub(crate) struct Mat<T> {
+    pub ptr: *const T,
+    pub rs: isize,
+    pub cs: isize,
 }
 
 /// `dst (m×n) = [dst +] lhs · rhs`, single-threaded; `dst` has row stride `dst_rs` and unit
@@ -224,7 +224,7 @@ struct Mat<T> {
 /// All pointers must be valid for `m×n`, `m×k` and `k×n` elements at their strides, and `dst`
 /// must not alias the operands.
 #[allow(clippy::too_many_arguments)]
-unsafe fn gemm_into<T: Elem>(
+pub(crate) unsafe fn gemm_into<T: Elem>(
     m: usize,
     n: usize,
     k: usize,
@@ -440,4 +440,42 @@ pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize
         });
     }
     total
+}
+
+/// Tasks of [`matmul`]: the output is cut into about this many chunks of whole rows (or
+/// columns), at least [`MATMUL_MIN_CHUNK`] wide; the cut depends on the shapes alone.
+const MATMUL_TASKS: usize = 16;
+const MATMUL_MIN_CHUNK: usize = 64;
+
+/// `c (m×n) = a (m×k) · b (k×n)` for operands with arbitrary strides, cut along the larger of
+/// `m` and `n` into chunks that rayon computes in parallel, each with one single-threaded GEMM
+/// over the whole `k` (so every element has one code path, whatever the thread count).
+pub(crate) fn matmul<T: Elem>(m: usize, n: usize, k: usize, a: Mat<T>, b: Mat<T>) -> Vec<T> {
+    let mut c = vec![T::ZERO; m * n];
+    if m == 0 || n == 0 {
+        return c;
+    }
+    let rows = m >= n;
+    let len = if rows { m } else { n };
+    let chunk = len.div_ceil(MATMUL_TASKS).max(MATMUL_MIN_CHUNK);
+    // Raw pointers are not Send; the tasks read the shared operands and write disjoint parts
+    // of `c`.
+    let (ap, bp, cp) = (a.ptr as usize, b.ptr as usize, c.as_mut_ptr() as usize);
+    (0..len.div_ceil(chunk)).into_par_iter().for_each(|i| {
+        let (s0, w) = (i * chunk, chunk.min(len - i * chunk));
+        let (a, b) = (Mat { ptr: ap as *const T, ..a }, Mat { ptr: bp as *const T, ..b });
+        // SAFETY: the chunk is rows s0..s0+w (or columns) of `c`, disjoint between tasks and
+        // inside `c` (row stride n); the operand offsets stay inside `a` and `b`, for which the
+        // caller vouches.
+        unsafe {
+            if rows {
+                let lhs = Mat { ptr: a.ptr.wrapping_offset(s0 as isize * a.rs), ..a };
+                gemm_into(w, n, k, (cp as *mut T).add(s0 * n), n, false, lhs, b);
+            } else {
+                let rhs = Mat { ptr: b.ptr.wrapping_offset(s0 as isize * b.cs), ..b };
+                gemm_into(m, w, k, (cp as *mut T).add(s0), n, false, a, rhs);
+            }
+        }
+    });
+    c
 }

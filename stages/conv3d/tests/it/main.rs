@@ -4,6 +4,7 @@ mod blocks;
 mod determinism;
 mod forward;
 mod grad;
+mod matmul;
 mod naive;
 mod torch_fixture;
 mod util;
