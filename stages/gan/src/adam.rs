@@ -159,7 +159,7 @@ impl InplaceOp1 for HostStep<'_> {
         let (m, v) = &mut *guard;
         let (b1, b2, eps, ss, sb) =
             (self.beta1, self.beta2, self.eps, self.step_size, self.sqrt_bc2);
-        cpu::with_slice(&self.grad, |g| {
+        cpu::with_slice(&self.grad, |g: &[f32]| {
             p.par_chunks_mut(CHUNK)
                 .zip(m.par_chunks_mut(CHUNK))
                 .zip(v.par_chunks_mut(CHUNK))

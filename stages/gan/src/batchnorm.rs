@@ -263,9 +263,9 @@ impl CustomOp3 for BnAct {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let x = cpu::slice(s1, l1)?;
-        let gamma = cpu::slice(s2, l2)?;
-        let beta = cpu::slice(s3, l3)?;
+        let x: &[f32] = cpu::slice(s1, l1)?;
+        let gamma: &[f32] = cpu::slice(s2, l2)?;
+        let beta: &[f32] = cpu::slice(s3, l3)?;
         let (n, c, s) = ncs(l1.shape());
         let m = (n * s) as f64;
         let chunk = |i: usize, ch: usize| &x[(i * c + ch) * s..(i * c + ch + 1) * s];
@@ -315,9 +315,9 @@ impl CustomOp3 for BnAct {
         let m = (n * s) as f64;
         let act = self.act;
         let gamma_v = gamma.to_vec1::<f32>()?;
-        let (dx, dgamma, dbeta) = cpu::with_slice(x, |x| {
-            cpu::with_slice(res, |y| {
-                cpu::with_slice(grad_res, |dy| {
+        let (dx, dgamma, dbeta) = cpu::with_slice(x, |x: &[f32]| {
+            cpu::with_slice(res, |y: &[f32]| {
+                cpu::with_slice(grad_res, |dy: &[f32]| {
                     let idx = |i: usize, ch: usize| (i * c + ch) * s..(i * c + ch + 1) * s;
                     let sums: Vec<(f64, f64)> = (0..c)
                         .into_par_iter()

@@ -9,9 +9,13 @@
 //! ops, so autograd works through it on every device.
 
 use candle_core::{
-    backend::BackendStorage, bail, CpuStorage, CustomOp1, Layout, Result, Shape, Tensor, Var, D,
+    backend::BackendStorage, bail, CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor,
+    Var, WithDType, D,
 };
+
 use rayon::prelude::*;
+
+use crate::cpu;
 
 /// The layer's parameters: θ (A, B, C), the log of the weight-norm scale (B, C), the bias (B).
 pub struct MinibatchDiscrimination {
@@ -88,63 +92,34 @@ pub fn pair_closeness(m: &Tensor) -> Result<Tensor> {
     m.contiguous()?.apply_op1(PairCloseness)
 }
 
-/// The f32 or f64 data of a contiguous CPU argument, as the same generic slice.
-trait Float: Copy + Send + Sync + Into<f64> + 'static {
-    fn from_f64(v: f64) -> Self;
-    fn data<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [Self]>;
-    fn wrap(v: Vec<Self>) -> CpuStorage;
-}
+/// The element types of the fused kernels: candle's f32 and f64, read as f64.
+trait Float: WithDType + Into<f64> {}
+impl<T: WithDType + Into<f64>> Float for T {}
 
-macro_rules! float {
-    ($t:ty, $variant:ident) => {
-        impl Float for $t {
-            fn from_f64(v: f64) -> Self {
-                v as $t
-            }
-            fn data<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [Self]> {
-                let CpuStorage::$variant(d) = s else { bail!("expected {}", stringify!($t)) };
-                match l.contiguous_offsets() {
-                    Some((a, b)) => Ok(&d[a..b]),
-                    None => bail!("fused minibatch-discrimination kernel needs a contiguous input"),
-                }
-            }
-            fn wrap(v: Vec<Self>) -> CpuStorage {
-                CpuStorage::$variant(v)
-            }
-        }
-    };
-}
-float!(f32, F32);
-float!(f64, F64);
-
-/// Runs `f` on the f32 or f64 data of a CPU tensor (made contiguous).
+/// Runs `f32_fn` or `f64_fn` on the data of a CPU tensor (made contiguous), by its dtype.
 fn on_cpu<R>(
     t: &Tensor,
     f32_fn: impl FnOnce(&[f32]) -> R,
     f64_fn: impl FnOnce(&[f64]) -> R,
 ) -> Result<R> {
-    let t = t.contiguous()?;
-    let (s, l) = t.storage_and_layout();
-    let candle_core::Storage::Cpu(cs) = &*s else {
-        bail!("fused minibatch-discrimination kernel called on a non-cpu tensor")
-    };
-    Ok(match cs {
-        CpuStorage::F32(_) => f32_fn(f32::data(cs, l)?),
-        CpuStorage::F64(_) => f64_fn(f64::data(cs, l)?),
-        other => bail!("minibatch discrimination: unsupported dtype {:?}", other.dtype()),
-    })
+    match t.dtype() {
+        DType::F32 => cpu::with_slice(t, f32_fn),
+        DType::F64 => cpu::with_slice(t, f64_fn),
+        other => bail!("minibatch discrimination: unsupported dtype {other:?}"),
+    }
 }
 
+/// The storage that `f32_fn` or `f64_fn` makes from a contiguous CPU argument, by its dtype.
 fn dispatch(
     s: &CpuStorage,
     l: &Layout,
     f32_fn: impl FnOnce(&[f32]) -> Vec<f32>,
     f64_fn: impl FnOnce(&[f64]) -> Vec<f64>,
 ) -> Result<CpuStorage> {
-    Ok(match s {
-        CpuStorage::F32(_) => f32::wrap(f32_fn(f32::data(s, l)?)),
-        CpuStorage::F64(_) => f64::wrap(f64_fn(f64::data(s, l)?)),
-        other => bail!("minibatch discrimination: unsupported dtype {:?}", other.dtype()),
+    Ok(match s.dtype() {
+        DType::F32 => CpuStorage::F32(f32_fn(cpu::slice(s, l)?)),
+        DType::F64 => CpuStorage::F64(f64_fn(cpu::slice(s, l)?)),
+        other => bail!("minibatch discrimination: unsupported dtype {other:?}"),
     })
 }
 
