@@ -56,6 +56,10 @@ pub enum Command {
         /// Say what would run, run nothing
         #[arg(long)]
         dry_run: bool,
+        /// Seconds between the saves that let an interrupted long stage (training) resume
+        /// where it stopped on the next run, with the same result; 0 saves after every step
+        #[arg(long, value_name = "SECONDS", default_value_t = 300)]
+        save_every: u64,
         /// One JSON object per event on stdout
         #[arg(long)]
         json: bool,

@@ -3,6 +3,7 @@
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use anyhow::{Context as _, Result};
 use cache::Cache;
@@ -17,8 +18,12 @@ use crate::{exit, kinds, Usage};
 pub fn dispatch(command: Command) -> Result<u8> {
     let registry = stages::registry();
     match command {
-        Command::Run { file, set, only, force, jobs, dry_run, json, quiet, cache } => {
-            run(&registry, &file, &set.set, &only, &force, jobs, dry_run, json, quiet, &cache)
+        Command::Run { file, set, only, force, jobs, dry_run, save_every, json, quiet, cache } => {
+            let save_every = Duration::from_secs(save_every);
+            run(
+                &registry, &file, &set.set, &only, &force, jobs, dry_run, save_every, json, quiet,
+                &cache,
+            )
         }
         Command::Status { file, set, json, cache } => {
             status(&registry, &file, &set.set, json, &cache)
@@ -100,6 +105,7 @@ fn run(
     force: &[String],
     jobs: Option<usize>,
     dry_run: bool,
+    save_every: Duration,
     json: bool,
     quiet: bool,
     cache_args: &CacheArgs,
@@ -124,7 +130,7 @@ fn run(
     let dir = cache_dir(cache_args);
     let cache =
         Cache::open(&dir).with_context(|| format!("cannot open the cache `{}`", dir.display()))?;
-    let options = RunOptions { jobs: jobs.unwrap_or(0), force, only };
+    let options = RunOptions { jobs: jobs.unwrap_or(0), force, only, save_every: Some(save_every) };
     let mut out = Stdout::default();
     let mut progress = Progress::new(quiet);
     let report = engine::run(&plan, &cache, &options, &mut |e: &Event| {
@@ -355,7 +361,8 @@ fn gc(registry: &Registry, files: &[PathBuf], dry_run: bool, cache_args: &CacheA
         let states = engine::assess(plan, Some(&cache), &BTreeSet::new())
             .context("cannot read the cache")?;
         for (i, s) in states.iter().enumerate() {
-            if let Some(key) = s.key.filter(|_| s.fresh) {
+            // A stale stage's key keeps what an interrupted run of it saved to resume from.
+            if let Some(key) = s.key {
                 keep.insert(key);
             }
             if let Some(last) = cache.get_ref(&engine::fresh::ref_name(plan, i))? {
@@ -366,9 +373,10 @@ fn gc(registry: &Registry, files: &[PathBuf], dry_run: bool, cache_args: &CacheA
     let report = cache.gc(&keep, dry_run).context("cannot collect garbage")?;
     let verb = if dry_run { "would remove" } else { "removed" };
     Stdout::default().line(&format!(
-        "{verb} {} entries and {} objects ({} bytes); kept {} entries and {} objects",
+        "{verb} {} entries, {} objects and {} partial states ({} bytes); kept {} entries and {} objects",
         report.entries_removed,
         report.objects_removed,
+        report.partials_removed,
         report.bytes_freed,
         report.entries_kept,
         report.objects_kept

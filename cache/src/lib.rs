@@ -12,6 +12,8 @@
 //! <root>/entries/ab/cdef….json   entry under key ab cdef… (JSON of `Entry`)
 //! <root>/refs/r<escaped name>    a named pointer: one key in hex
 //! <root>/locks/<key>.lock        per-key compute locks; locks/gc.lock guards gc
+//! <root>/partial/<key>.state     what an unfinished run of a key saved to resume from: the
+//!                                payload's digest in hex, a newline, the payload
 //! <root>/tmp/                    temporary files of writes in progress; tmp/.active lock
 //! ```
 //!
@@ -38,7 +40,10 @@
 //! - Objects are immutable: the bytes at `objects/ab/cdef…` always hash to `abcdef…`, or the
 //!   file is detected as corrupt on read and by `verify`.
 //! - An entry is written after every object it names.
-//! - Writers of a key's objects hold the key's lock; `gc` excludes them all.
+//! - Writers of a key's objects and of its partial state hold the key's lock; `gc` excludes
+//!   them all.
+//! - A partial state is only a shortcut: the engine removes it when the key's entry is written,
+//!   and a damaged one reads as absent (the run then starts over).
 
 mod atomic;
 mod digest;
@@ -62,8 +67,9 @@ pub use maintain::{GcReport, VerifyReport};
 /// The newest layout version this build reads and writes.
 pub const LAYOUT_VERSION: u32 = 1;
 
-/// An open cache folder. Cheap to share between threads (`&Cache` is enough for everything).
-#[derive(Debug)]
+/// An open cache folder. Cheap to share between threads (`&Cache` is enough for everything);
+/// a clone shares the same lock on `tmp/.active`.
+#[derive(Clone, Debug)]
 pub struct Cache {
     root: PathBuf,
     /// The shared lock on `tmp/.active`, held for as long as this cache (or a key lock) lives.
@@ -78,7 +84,7 @@ impl Cache {
         atomic::ensure_dir(&root)?;
         // Refuse a newer layout before touching anything in it.
         let fresh = check_layout(&root)?;
-        for sub in ["objects", "entries", "refs", "locks", "tmp"] {
+        for sub in ["objects", "entries", "refs", "locks", "tmp", "partial"] {
             atomic::ensure_dir(&root.join(sub))?;
         }
         let tmp = root.join("tmp");
@@ -193,6 +199,47 @@ impl Cache {
         let bytes = serde_json::to_vec_pretty(e)
             .map_err(|err| CacheError::InvalidEntry { key: *key, reason: err.to_string() })?;
         atomic::write_atomic(&self.tmp_dir(), &self.entry_path(key), &bytes)
+    }
+
+    /// Where the partial state of `key` is stored: `partial/<key>.state`.
+    pub fn partial_path(&self, key: &Digest) -> PathBuf {
+        self.root.join("partial").join(format!("{key}.state"))
+    }
+
+    /// The state an unfinished run of `key` saved with [`put_partial`](Self::put_partial), if
+    /// any. A damaged one (truncated, or its digest does not match) is removed and reads as
+    /// absent. Call it while holding the key's lock.
+    pub fn get_partial(&self, key: &Digest) -> Result<Option<Vec<u8>>, CacheError> {
+        let path = self.partial_path(key);
+        let bytes = match fs::read(&path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(source) => return Err(CacheError::Io { path, source }),
+        };
+        let intact = bytes.iter().position(|&b| b == b'\n').and_then(|n| {
+            let digest: Digest = std::str::from_utf8(&bytes[..n]).ok()?.parse().ok()?;
+            (digest_bytes(&bytes[n + 1..]) == digest).then_some(n + 1)
+        });
+        match intact {
+            Some(start) => Ok(Some(bytes[start..].to_vec())),
+            None => {
+                atomic::remove_file(&path)?;
+                Ok(None)
+            }
+        }
+    }
+
+    /// Replaces the partial state of `key` (atomically, like every write). Call it while
+    /// holding the key's lock.
+    pub fn put_partial(&self, key: &Digest, state: &[u8]) -> Result<(), CacheError> {
+        let mut bytes = format!("{}\n", digest_bytes(state)).into_bytes();
+        bytes.extend_from_slice(state);
+        atomic::write_atomic(&self.tmp_dir(), &self.partial_path(key), &bytes)
+    }
+
+    /// Removes the partial state of `key`, if there is one.
+    pub fn remove_partial(&self, key: &Digest) -> Result<(), CacheError> {
+        atomic::remove_file(&self.partial_path(key))
     }
 
     /// Waits until this process holds the key exclusively (against other processes and other

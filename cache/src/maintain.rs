@@ -78,7 +78,9 @@ pub struct GcReport {
     pub objects_removed: usize,
     /// Refs deleted because they pointed at a deleted or absent entry.
     pub refs_removed: usize,
-    /// Bytes of the deleted entries and objects.
+    /// Partial states deleted because their keys are not kept.
+    pub partials_removed: usize,
+    /// Bytes of the deleted entries, objects and partial states.
     pub bytes_freed: u64,
 }
 
@@ -277,6 +279,18 @@ pub(crate) fn gc(
             if !dry_run {
                 atomic::remove_file(&path)?;
             }
+        }
+    }
+
+    for path in read_dir_sorted(&root.join("partial"))? {
+        let key = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.strip_suffix(".state"))
+            .and_then(|hex| hex.parse::<Digest>().ok());
+        if !key.is_some_and(|key| keep.contains(&key)) {
+            report.partials_removed += 1;
+            delete(&path, &mut report)?;
         }
     }
 

@@ -319,6 +319,55 @@ fn key_locks_exclude_threads() {
 }
 
 #[test]
+fn partial_states_round_trip_are_replaced_and_read_as_absent_when_damaged() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = Cache::open(dir.path()).unwrap();
+    let key = digest_bytes(b"a stage run");
+    assert_eq!(cache.get_partial(&key).unwrap(), None);
+    cache.put_partial(&key, b"after 3 steps").unwrap();
+    cache.put_partial(&key, b"after 4 steps\nwith a newline").unwrap();
+    assert_eq!(
+        cache.get_partial(&key).unwrap().as_deref(),
+        Some(&b"after 4 steps\nwith a newline"[..])
+    );
+    assert!(tmp_files(dir.path()).is_empty(), "{:?}", tmp_files(dir.path()));
+    let path = cache.partial_path(&key);
+    assert!(path.starts_with(dir.path().join("partial")), "{}", path.display());
+    flip_byte(&path, 70);
+    assert_eq!(cache.get_partial(&key).unwrap(), None, "a damaged state reads as absent");
+    assert!(!path.exists(), "and is removed");
+    cache.put_partial(&key, b"state").unwrap();
+    fs::write(&path, b"no digest line").unwrap();
+    assert_eq!(cache.get_partial(&key).unwrap(), None);
+    cache.put_partial(&key, b"state").unwrap();
+    cache.remove_partial(&key).unwrap();
+    cache.remove_partial(&key).unwrap();
+    assert_eq!(cache.get_partial(&key).unwrap(), None);
+    assert!(cache.verify().unwrap().is_clean(), "partial states are not stray files");
+}
+
+#[test]
+fn gc_removes_the_partial_states_of_keys_it_does_not_keep() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = Cache::open(dir.path()).unwrap();
+    let (kept, dropped) = (digest_bytes(b"kept"), digest_bytes(b"dropped"));
+    cache.put_partial(&kept, &[7u8; 300]).unwrap();
+    cache.put_partial(&dropped, &[8u8; 200]).unwrap();
+    let stray = dir.path().join("partial").join("not-a-key.state");
+    fs::write(&stray, b"x").unwrap();
+    let keep = BTreeSet::from([kept]);
+    let dry = cache.gc(&keep, true).unwrap();
+    assert_eq!(dry.partials_removed, 2);
+    assert_eq!(dry.bytes_freed, (65 + 200) + 1);
+    assert!(cache.get_partial(&dropped).unwrap().is_some(), "a dry run deletes nothing");
+    let real = cache.gc(&keep, false).unwrap();
+    assert_eq!(real.partials_removed, 2);
+    assert_eq!(cache.get_partial(&kept).unwrap(), Some(vec![7u8; 300]));
+    assert_eq!(cache.get_partial(&dropped).unwrap(), None);
+    assert!(!stray.exists());
+}
+
+#[test]
 fn gc_keeps_what_kept_entries_need() {
     let dir = tempfile::tempdir().unwrap();
     let cache = Cache::open(dir.path()).unwrap();

@@ -18,7 +18,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 use std::sync::mpsc::{channel, Sender};
 use std::sync::{Arc, Mutex};
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use cache::{Cache, CacheError, Digest, Entry};
 
@@ -26,7 +26,7 @@ use crate::artifact;
 use crate::event::{Event, Status, SummaryStage};
 use crate::fresh::{key_document, ref_name};
 use crate::plan::Plan;
-use crate::stage::{Context, ProgressSink};
+use crate::stage::{Context, ProgressSink, ResumeStore};
 
 /// How to run.
 #[derive(Clone, Debug, Default)]
@@ -37,6 +37,9 @@ pub struct RunOptions {
     pub force: BTreeSet<usize>,
     /// When set, only these stages and what they depend on.
     pub only: Option<BTreeSet<usize>>,
+    /// How often long stages save the state they resume from after an interruption (kept in
+    /// the cache until the stage finishes); `None`: they save nothing.
+    pub save_every: Option<Duration>,
 }
 
 /// A run's result, as the summary event says it.
@@ -150,7 +153,7 @@ pub fn run(
                     let tx = tx.clone();
                     let force = forced.contains(&i);
                     scope.spawn(move |_| {
-                        let outcome = run_one(plan, cache, i, inputs, force, start, &tx);
+                        let outcome = run_one(plan, cache, i, inputs, force, options.save_every, start, &tx);
                         let _ = tx.send(Msg::Finished { stage: i, outcome });
                     });
                     in_flight += 1;
@@ -375,12 +378,14 @@ pub fn error_chain(e: &(dyn std::error::Error + 'static)) -> Vec<String> {
     chain
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_one(
     plan: &Plan<'_>,
     cache: &Cache,
     i: usize,
     inputs: BTreeMap<String, Digest>,
     force: bool,
+    save_every: Option<Duration>,
     start: Instant,
     tx: &Sender<Msg>,
 ) -> Outcome {
@@ -468,8 +473,15 @@ fn run_one(
                 ]))
             }
         };
+        if force {
+            // Asked to recompute: start over rather than from an interrupted run's state.
+            cache.remove_partial(&key)?;
+        }
         let progress = Arc::new(Progress::new(i, tx.clone()));
-        let ctx = Context::new(artifacts, stage.seed, progress, scratch.path().to_path_buf());
+        let mut ctx = Context::new(artifacts, stage.seed, progress, scratch.path().to_path_buf());
+        if let Some(every) = save_every {
+            ctx = ctx.with_resume(Arc::new(CacheResume { cache: cache.clone(), key }), every);
+        }
         let result = catch_unwind(AssertUnwindSafe(|| stage.kind.run(&stage.params, &ctx)));
         let outputs = match result {
             Ok(Ok(outputs)) => outputs,
@@ -520,10 +532,28 @@ fn run_one(
             ]),
         };
         cache.put_entry(&key, &entry)?;
+        cache.remove_partial(&key)?;
         cache.put_ref(&ref_name(plan, i), &key)?;
         Ok(Outcome::Done { key, status: Status::Ran, outputs: digests, started, finished })
     };
     attempt().unwrap_or_else(Outcome::Fatal)
+}
+
+/// A stage's resumable state, kept in the cache under its key (see [`Cache::put_partial`]).
+struct CacheResume {
+    cache: Cache,
+    key: Digest,
+}
+
+impl ResumeStore for CacheResume {
+    fn load(&self) -> Option<Vec<u8>> {
+        // An unreadable state only costs the time it would have saved.
+        self.cache.get_partial(&self.key).ok().flatten()
+    }
+
+    fn save(&self, state: &[u8]) -> Result<(), String> {
+        self.cache.put_partial(&self.key, state).map_err(|e| e.to_string())
+    }
 }
 
 /// Write `bytes` (an artifact of type `ty`) to `path` atomically: CSV when a table goes to a

@@ -1,6 +1,7 @@
 //! The stage interface: what a stage kind declares (kind, version, typed parameters with
 //! defaults, typed input and output ports) and what it receives when it runs (a [`Context`]
-//! with its inputs, seed, a progress handle and a scratch directory).
+//! with its inputs, seed, a progress handle, a scratch directory and a place to save the state
+//! it resumes from after an interruption).
 //!
 //! A kind implements the typed trait [`StageKind`]; the engine works with the object-safe
 //! [`Stage`] that [`Registry::register`] wraps around it. The engine never names a concrete kind.
@@ -9,6 +10,7 @@ use std::collections::BTreeMap;
 use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use arrow::record_batch::RecordBatch;
 use schemars::JsonSchema;
@@ -142,6 +144,30 @@ impl ProgressSink for NoProgress {
     fn message(&self, _text: &str) {}
 }
 
+/// Where a long stage keeps the state it resumes from when a run is interrupted (killed,
+/// out of time, a failing machine). The engine keeps it in the cache under the stage's key and
+/// removes it once the stage's outputs are stored, so it can only ever be resumed by a run with
+/// the same kind version, parameters, inputs and seed.
+pub trait ResumeStore: Send + Sync {
+    /// What the last unfinished run of this key saved, if anything.
+    fn load(&self) -> Option<Vec<u8>>;
+    /// Replaces the saved state.
+    fn save(&self, state: &[u8]) -> Result<(), String>;
+}
+
+/// Saves nothing and has nothing: for `exec`, tests and runs that do not save.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoResume;
+
+impl ResumeStore for NoResume {
+    fn load(&self) -> Option<Vec<u8>> {
+        None
+    }
+    fn save(&self, _state: &[u8]) -> Result<(), String> {
+        Ok(())
+    }
+}
+
 /// What a running stage sees. Built by the engine (or by `exec` and tests through
 /// [`Context::new`]).
 pub struct Context {
@@ -149,6 +175,8 @@ pub struct Context {
     seed: u64,
     progress: Arc<dyn ProgressSink>,
     scratch: PathBuf,
+    resume: Arc<dyn ResumeStore>,
+    save_every: Option<Duration>,
 }
 
 impl Context {
@@ -158,7 +186,15 @@ impl Context {
         progress: Arc<dyn ProgressSink>,
         scratch: PathBuf,
     ) -> Self {
-        Self { inputs, seed, progress, scratch }
+        Self { inputs, seed, progress, scratch, resume: Arc::new(NoResume), save_every: None }
+    }
+
+    /// The same context with a place to save resumable state, saved at most every
+    /// `save_every` (`Duration::ZERO`: whenever the stage offers).
+    pub fn with_resume(mut self, store: Arc<dyn ResumeStore>, save_every: Duration) -> Self {
+        self.resume = store;
+        self.save_every = Some(save_every);
+        self
     }
 
     /// A context with the given inputs, no progress and the system temp dir as scratch.
@@ -212,6 +248,26 @@ impl Context {
 
     pub fn progress(&self) -> &dyn ProgressSink {
         self.progress.as_ref()
+    }
+
+    /// The state an interrupted run of this stage saved with [`Context::save_state`], if any.
+    /// The stage must check that it makes sense (it was written by the same kind version) and
+    /// must produce, from it, exactly the outputs an uninterrupted run would.
+    pub fn resume_state(&self) -> Option<Vec<u8>> {
+        self.resume.load()
+    }
+
+    /// Whether a state saved now would be due: saving is configured and `last_save` (the
+    /// stage's start or its previous save) lies at least the interval back.
+    pub fn save_due(&self, last_save: Instant) -> bool {
+        self.save_every.is_some_and(|every| last_save.elapsed() >= every)
+    }
+
+    /// Replaces the saved state of this stage (see [`Context::resume_state`]).
+    pub fn save_state(&self, state: &[u8]) -> Result<(), StageError> {
+        self.resume
+            .save(state)
+            .map_err(|e| StageError::failed(format!("cannot save the state to resume from: {e}")))
     }
 
     /// A directory private to this run, removed afterwards.

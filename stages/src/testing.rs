@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use arrow::array::{Array, Float64Array};
 use arrow::datatypes::{DataType, Field, Schema};
@@ -210,7 +210,9 @@ pub struct SleepParams {
     pub ms: u64,
 }
 
-/// `sleep`: waits `ms` milliseconds (reporting progress), then passes its input through.
+/// `sleep`: waits `ms` milliseconds in ten steps (reporting progress), then passes its input
+/// through. It saves the number of steps done as its resumable state, so an interrupted run
+/// continues where it stopped (and says so).
 pub struct Sleep;
 
 impl StageKind for Sleep {
@@ -231,9 +233,21 @@ impl StageKind for Sleep {
     fn run(p: &Self::Params, ctx: &Context) -> Result<Outputs, StageError> {
         let steps = 10u64;
         ctx.progress().set_total(steps);
-        for _ in 0..steps {
+        let saved = ctx.resume_state().and_then(|s| Some(u64::from_le_bytes(s.try_into().ok()?)));
+        let mut done = saved.filter(|&d| d < steps).unwrap_or(0);
+        if done > 0 {
+            ctx.progress().message(&format!("resuming after {done} of {steps} steps"));
+            ctx.progress().advance(done);
+        }
+        let mut last_save = Instant::now();
+        while done < steps {
             std::thread::sleep(Duration::from_micros(p.ms * 100));
+            done += 1;
             ctx.progress().advance(1);
+            if done < steps && ctx.save_due(last_save) {
+                ctx.save_state(&done.to_le_bytes())?;
+                last_save = Instant::now();
+            }
         }
         let t = ctx.table("input")?.clone();
         Ok(single("output", Artifact::Table(t)))

@@ -6,6 +6,8 @@
 //! objects. Resuming with `iterations: N` runs N more iterations; the checkpoint's
 //! architecture must equal the one the parameters describe.
 
+use std::time::Instant;
+
 use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
 use gan::{Architecture, Checkpoint, Dataset, LogRow, TrainConfig, Trainer};
 use schemars::JsonSchema;
@@ -189,6 +191,12 @@ pub(crate) fn check_resolution(ck: &Architecture, data: &Dataset) -> Result<(), 
 }
 
 /// Run `iterations` steps with progress, then the checkpoint and log outputs.
+///
+/// When the engine asks for it ([`Context::save_due`]), the trainer's checkpoint and the log
+/// rows so far are saved as the state to resume from; a later run of the same key that finds
+/// such a state continues from it. Training resumes exactly (the noise and batches of an
+/// iteration depend only on the seed and the iteration), so the outputs are byte for byte those
+/// of an uninterrupted run.
 pub(crate) fn drive(
     trainer: &mut Trainer,
     iterations: u64,
@@ -197,8 +205,25 @@ pub(crate) fn drive(
     mut step: impl FnMut(&mut Trainer) -> gan::Result<LogRow>,
 ) -> Result<Outputs, StageError> {
     ctx.progress().set_total(iterations);
+    let first = trainer.iteration;
     let mut rows = Vec::with_capacity(iterations as usize);
-    for _ in 0..iterations {
+    if let Some(state) = ctx.resume_state() {
+        match resume(trainer, &state, first, iterations) {
+            Ok(saved) => {
+                ctx.progress().message(&format!(
+                    "resuming an interrupted run after {} of {iterations} iterations",
+                    saved.len()
+                ));
+                ctx.progress().advance(saved.len() as u64);
+                rows = saved;
+            }
+            Err(why) => ctx.progress().message(&format!(
+                "not resuming from the saved state ({why}); starting from the beginning"
+            )),
+        }
+    }
+    let mut last_save = Instant::now();
+    while (rows.len() as u64) < iterations {
         let row = step(trainer).map_err(StageError::other)?;
         let mut text = format!(
             "it {} loss_d {:.4} loss_g {:.4} d_real {:.3} d_fake {:.3}",
@@ -210,6 +235,11 @@ pub(crate) fn drive(
         ctx.progress().message(&text);
         ctx.progress().advance(1);
         rows.push(row);
+        if (rows.len() as u64) < iterations && ctx.save_due(last_save) {
+            let ck = trainer.checkpoint().and_then(|c| c.to_bytes()).map_err(StageError::other)?;
+            ctx.save_state(&encode_state(&ck, &rows))?;
+            last_save = Instant::now();
+        }
     }
     let bytes = trainer.checkpoint().and_then(|c| c.to_bytes()).map_err(StageError::other)?;
     let log = log_table(&rows, with_quality_std).map_err(StageError::other)?;
@@ -217,6 +247,109 @@ pub(crate) fn drive(
         ("checkpoint".to_string(), Artifact::File(bytes)),
         ("log".to_string(), Artifact::Table(log)),
     ]))
+}
+
+/// Restores `trainer` from a saved state of a run that started at iteration `first` and does
+/// `iterations`; returns the log rows it had written.
+fn resume(
+    trainer: &mut Trainer,
+    state: &[u8],
+    first: u64,
+    iterations: u64,
+) -> Result<Vec<LogRow>, String> {
+    let (ck, rows) = decode_state(state).ok_or("it is damaged or of another version")?;
+    let ck = Checkpoint::from_bytes(&ck).map_err(|e| e.to_string())?;
+    let done =
+        ck.iteration.checked_sub(first).filter(|&d| d == rows.len() as u64 && d <= iterations);
+    if done.is_none() {
+        return Err(format!(
+            "it is at iteration {} with {} log rows, this run goes from {first} to {}",
+            ck.iteration,
+            rows.len(),
+            first + iterations
+        ));
+    }
+    trainer.restore(&ck).map_err(|e| e.to_string())?;
+    Ok(rows)
+}
+
+/// The first bytes of a saved training state (and its format version).
+const STATE_MAGIC: &[u8; 16] = b"pipeline-train-1";
+
+/// A saved training state: the magic, the checkpoint's length and bytes, the row count and
+/// every log row (fixed-width little-endian fields, floats by their bits, so that a resumed log
+/// equals the uninterrupted one exactly).
+fn encode_state(checkpoint: &[u8], rows: &[LogRow]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(checkpoint.len() + 32 + rows.len() * 59);
+    out.extend_from_slice(STATE_MAGIC);
+    out.extend_from_slice(&(checkpoint.len() as u64).to_le_bytes());
+    out.extend_from_slice(checkpoint);
+    out.extend_from_slice(&(rows.len() as u64).to_le_bytes());
+    for r in rows {
+        out.extend_from_slice(&r.iteration.to_le_bytes());
+        for v in [r.loss_d, r.loss_g, r.d_real, r.d_fake] {
+            out.extend_from_slice(&v.to_bits().to_le_bytes());
+        }
+        out.push(r.d_updated as u8);
+        for v in [r.quality_mean, r.quality_std] {
+            out.push(v.is_some() as u8);
+            out.extend_from_slice(&v.unwrap_or(0.0).to_bits().to_le_bytes());
+        }
+    }
+    out
+}
+
+/// The checkpoint bytes and log rows of [`encode_state`]; `None` for anything else.
+fn decode_state(bytes: &[u8]) -> Option<(Vec<u8>, Vec<LogRow>)> {
+    let mut r = Reader(bytes.strip_prefix(STATE_MAGIC.as_slice())?);
+    let n = usize::try_from(r.u64()?).ok()?;
+    let checkpoint = r.bytes(n)?.to_vec();
+    let count = usize::try_from(r.u64()?).ok()?;
+    let mut rows = Vec::with_capacity(count.min(r.0.len() / 59));
+    for _ in 0..count {
+        rows.push(LogRow {
+            iteration: r.u64()?,
+            loss_d: r.f64()?,
+            loss_g: r.f64()?,
+            d_real: r.f64()?,
+            d_fake: r.f64()?,
+            d_updated: r.flag()?,
+            quality_mean: r.optional()?,
+            quality_std: r.optional()?,
+            seconds: 0.0,
+        });
+    }
+    r.0.is_empty().then_some((checkpoint, rows))
+}
+
+/// Reads the fields of [`encode_state`] front to back.
+struct Reader<'a>(&'a [u8]);
+
+impl<'a> Reader<'a> {
+    fn bytes(&mut self, n: usize) -> Option<&'a [u8]> {
+        let (head, tail) = self.0.split_at_checked(n)?;
+        self.0 = tail;
+        Some(head)
+    }
+
+    fn u64(&mut self) -> Option<u64> {
+        Some(u64::from_le_bytes(self.bytes(8)?.try_into().ok()?))
+    }
+
+    fn f64(&mut self) -> Option<f64> {
+        self.u64().map(f64::from_bits)
+    }
+
+    fn flag(&mut self) -> Option<bool> {
+        Some(self.bytes(1)?[0] != 0)
+    }
+
+    /// A presence flag, then the value (written as 0 when absent).
+    fn optional(&mut self) -> Option<Option<f64>> {
+        let present = self.flag()?;
+        let v = self.f64()?;
+        Some(present.then_some(v))
+    }
 }
 
 impl StageKind for TrainGan {

@@ -1,9 +1,14 @@
 //! The training stage kinds as the engine calls them (`validate`, then `run` on a context):
-//! `train_gan` (fresh and resumed), `pg_finetune` and `sample`, on a tiny 16³ prior.
+//! `train_gan` (fresh, resumed from a checkpoint, and resumed after an interruption from a saved
+//! state), `pg_finetune` and `sample`, on a tiny 16³ prior.
 
-use arrow::array::{AsArray, RecordBatch};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::{Float64Type, UInt32Type, UInt64Type};
-use engine::{Artifact, Context, Outputs, StageKind};
+use engine::{Artifact, Context, Outputs, ProgressSink, ResumeStore, StageKind};
 use geometry::Grid;
 use stages::artifacts::voxels::Voxels;
 use stages::pg_finetune::{PgFinetune, PgFinetuneParams};
@@ -187,5 +192,118 @@ fn finetune_logs_the_quality_and_sampling_does_not_depend_on_the_batch() {
                 .all(|(_, g)| g.as_slice().iter().all(|v| (0.0..=1.0).contains(v))));
         }
         Voxels::Occupancy { .. } => panic!("samples are densities"),
+    }
+}
+
+/// Keeps every state a run saves, and offers `offer` as the state to resume from.
+#[derive(Default)]
+struct Saves {
+    saved: Mutex<Vec<Vec<u8>>>,
+    offer: Option<Vec<u8>>,
+}
+
+impl ResumeStore for Saves {
+    fn load(&self) -> Option<Vec<u8>> {
+        self.offer.clone()
+    }
+    fn save(&self, state: &[u8]) -> Result<(), String> {
+        self.saved.lock().unwrap().push(state.to_vec());
+        Ok(())
+    }
+}
+
+/// Counts the iterations a run does itself, and keeps its other messages.
+#[derive(Default)]
+struct Steps {
+    ran: AtomicU64,
+    notes: Mutex<Vec<String>>,
+}
+
+impl ProgressSink for Steps {
+    fn set_total(&self, _total: u64) {}
+    fn advance(&self, _delta: u64) {}
+    fn message(&self, text: &str) {
+        if text.starts_with("it ") {
+            self.ran.fetch_add(1, Ordering::Relaxed);
+        } else {
+            self.notes.lock().unwrap().push(text.to_string());
+        }
+    }
+}
+
+/// `K` on `inputs`, saving after every iteration into (and resuming from) `saves`.
+fn run_saving<K: StageKind>(
+    params: &K::Params,
+    inputs: &[(&str, Artifact)],
+    saves: Saves,
+) -> (Outputs, Arc<Saves>, Arc<Steps>) {
+    let (saves, steps) = (Arc::new(saves), Arc::new(Steps::default()));
+    let inputs = inputs.iter().map(|(k, v)| (k.to_string(), Arc::new(v.clone()))).collect();
+    let ctx = Context::new(inputs, 5, steps.clone(), std::env::temp_dir())
+        .with_resume(saves.clone(), Duration::ZERO);
+    (K::run(params, &ctx).unwrap(), saves, steps)
+}
+
+fn log_bytes(out: &Outputs) -> Vec<u8> {
+    engine::artifact::table_to_parquet(&table(out, "log"), &stages::artifacts::LOG).unwrap()
+}
+
+#[test]
+fn an_interrupted_training_resumes_from_any_save_to_the_uninterrupted_outputs() {
+    let data = [("data", prior(8))];
+    let (straight, saves, steps) = run_saving::<TrainGan>(&tiny(4), &data, Saves::default());
+    let saved = saves.saved.lock().unwrap().clone();
+    assert_eq!(saved.len(), 3, "a save after every iteration but the last");
+    assert_eq!(steps.ran.load(Ordering::Relaxed), 4);
+    for (k, state) in saved.into_iter().enumerate() {
+        let offer = Saves { offer: Some(state), ..Saves::default() };
+        let (resumed, _, steps) = run_saving::<TrainGan>(&tiny(4), &data, offer);
+        assert_eq!(
+            steps.ran.load(Ordering::Relaxed),
+            3 - k as u64,
+            "iterations left after {}",
+            k + 1
+        );
+        let notes = steps.notes.lock().unwrap().clone();
+        assert_eq!(notes, [format!("resuming an interrupted run after {} of 4 iterations", k + 1)]);
+        assert_eq!(file(&resumed, "checkpoint"), file(&straight, "checkpoint"), "after {}", k + 1);
+        assert_eq!(log_bytes(&resumed), log_bytes(&straight), "after {}", k + 1);
+    }
+}
+
+#[test]
+fn an_interrupted_finetune_resumes_with_its_quality_log() {
+    let warm = run::<TrainGan>(&tiny(2), vec![("data", prior(8))], 3);
+    let inputs = [("checkpoint", Artifact::File(file(&warm, "checkpoint"))), ("data", prior(8))];
+    let pg = PgFinetuneParams { iterations: 3, batch_size: 4, ..PgFinetuneParams::default() };
+    let (straight, saves, _) = run_saving::<PgFinetune>(&pg, &inputs, Saves::default());
+    let state = saves.saved.lock().unwrap()[0].clone();
+    let (resumed, _, steps) =
+        run_saving::<PgFinetune>(&pg, &inputs, Saves { offer: Some(state), ..Saves::default() });
+    assert_eq!(steps.ran.load(Ordering::Relaxed), 2);
+    assert_eq!(file(&resumed, "checkpoint"), file(&straight, "checkpoint"));
+    assert_eq!(log_bytes(&resumed), log_bytes(&straight));
+    let log = table(&resumed, "log");
+    assert_eq!(iterations(&log), [3, 4, 5]);
+    assert_eq!(log.column_by_name("quality_std").unwrap().null_count(), 0);
+}
+
+#[test]
+fn a_saved_state_that_does_not_fit_the_run_is_ignored() {
+    let data = [("data", prior(8))];
+    let (straight, _, _) = run_saving::<TrainGan>(&tiny(2), &data, Saves::default());
+    let (_, longer, _) = run_saving::<TrainGan>(&tiny(4), &data, Saves::default());
+    let past_the_end = longer.saved.lock().unwrap()[2].clone();
+    let mut truncated = longer.saved.lock().unwrap()[0].clone();
+    truncated.pop();
+    for (what, state) in
+        [("past the end", past_the_end), ("truncated", truncated), ("junk", b"junk".to_vec())]
+    {
+        let offer = Saves { offer: Some(state), ..Saves::default() };
+        let (out, _, steps) = run_saving::<TrainGan>(&tiny(2), &data, offer);
+        assert_eq!(steps.ran.load(Ordering::Relaxed), 2, "{what}: starts from the beginning");
+        let notes = steps.notes.lock().unwrap().clone();
+        assert!(notes.len() == 1 && notes[0].starts_with("not resuming"), "{what}: {notes:?}");
+        assert_eq!(file(&out, "checkpoint"), file(&straight, "checkpoint"), "{what}");
     }
 }

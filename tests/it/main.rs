@@ -7,4 +7,5 @@ mod crash;
 mod freshness;
 mod parallel;
 mod pipelines;
+mod resume;
 mod support;

@@ -130,6 +130,32 @@ impl Trainer {
         device: Device,
     ) -> Result<Self> {
         let mut t = Self::new(ck.architecture.clone(), seed, config, device)?;
+        t.load(ck)?;
+        Ok(t)
+    }
+
+    /// Replaces the whole state (weights, batch-norm statistics, Adam moments and steps,
+    /// iteration) by that of `ck`, keeping this trainer's seed, learning rates and device. On an
+    /// error (another architecture, a missing or misshapen tensor) the trainer is unchanged.
+    pub fn restore(&mut self, ck: &Checkpoint) -> Result<()> {
+        if ck.architecture != self.arch {
+            return Err(GanError::Checkpoint(format!(
+                "its architecture {:?} is not this run's {:?}",
+                ck.architecture, self.arch
+            )));
+        }
+        let config = TrainConfig::default();
+        let mut t = Self::new(self.arch.clone(), self.seed, &config, self.device.clone())?;
+        t.load(ck)?;
+        t.adam_g.config = self.adam_g.config;
+        t.adam_d.config = self.adam_d.config;
+        *self = t;
+        Ok(())
+    }
+
+    /// Sets every tensor, step count and the iteration from `ck` (of this architecture).
+    fn load(&mut self, ck: &Checkpoint) -> Result<()> {
+        let device = self.device.clone();
         let take = |name: &str, want: &[usize]| -> Result<Tensor> {
             let (shape, values) = ck
                 .tensors
@@ -140,20 +166,20 @@ impl Trainer {
                     "tensor `{name}` has shape {shape:?} but the architecture needs {want:?}"
                 )));
             }
-            Ok(Tensor::from_vec(values.clone(), shape.as_slice(), &t.device)?)
+            Ok(Tensor::from_vec(values.clone(), shape.as_slice(), &device)?)
         };
-        for (name, var) in t.generator.vars.iter().chain(&t.discriminator.vars) {
+        for (name, var) in self.generator.vars.iter().chain(&self.discriminator.vars) {
             var.set(&take(name, var.as_tensor().dims())?)?;
         }
-        for (name, buf) in t.generator.buffers() {
+        for (name, buf) in self.generator.buffers() {
             let v = take(&name, buf.dims())?;
-            t.generator.set_buffer(&name, v);
+            self.generator.set_buffer(&name, v);
         }
-        for (name, buf) in t.discriminator.buffers() {
+        for (name, buf) in self.discriminator.buffers() {
             let v = take(&name, buf.dims())?;
-            t.discriminator.set_buffer(&name, v);
+            self.discriminator.set_buffer(&name, v);
         }
-        for adam in [&mut t.adam_g, &mut t.adam_d] {
+        for adam in [&mut self.adam_g, &mut self.adam_d] {
             for i in 0..adam.vars.len() {
                 let (name, var) = adam.vars[i].clone();
                 let m = take(&format!("adam.m.{name}"), var.as_tensor().dims())?;
@@ -161,10 +187,10 @@ impl Trainer {
                 adam.set_moments(i, &m, &v)?;
             }
         }
-        t.adam_g.step = ck.generator_steps;
-        t.adam_d.step = ck.discriminator_steps;
-        t.iteration = ck.iteration;
-        Ok(t)
+        self.adam_g.step = ck.generator_steps;
+        self.adam_d.step = ck.discriminator_steps;
+        self.iteration = ck.iteration;
+        Ok(())
     }
 
     /// The learning rates of `config` (a resumed run may change them).

@@ -1,0 +1,106 @@
+//! Interrupted stages resume: a stage that saves its state (the test kind `sleep` here; the
+//! training kinds have their own tests in the `stages` crate) continues after a SIGKILL from
+//! its last save, gives the outputs of an uninterrupted run and leaves no state behind;
+//! `--force` starts over; `gc` removes the states of keys that no pipeline computes.
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::Stdio;
+
+use serde_json::Value;
+
+use crate::support::{command, Project, Run};
+
+/// A source and a 2-second `sleep` of ten steps, saving after every step (`--save-every 0`).
+fn pipeline(ms: u64) -> String {
+    format!(
+        "name: resume\nseed: 1\nstages:\n  c:\n    kind: constant\n    with: {{ value: 2, rows: 4 }}\n  s:\n    kind: sleep\n    inputs: {{ input: c.value }}\n    with: {{ ms: {ms} }}\noutputs:\n  s.output: out/s.parquet\n"
+    )
+}
+
+fn partials(p: &Project) -> Vec<PathBuf> {
+    match std::fs::read_dir(p.join(".pipeline/partial")) {
+        Ok(items) => items.map(|i| i.unwrap().path()).collect(),
+        Err(_) => Vec::new(),
+    }
+}
+
+/// Starts `pipeline run p.yaml --save-every 0` and kills it (SIGKILL) once stage `s` has done
+/// `steps` steps.
+fn kill_after(p: &Project, steps: u64) {
+    let mut child = command(p.path())
+        .args(["run", "p.yaml", "--json", "-q", "--save-every", "0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    for line in lines {
+        let e: Value = serde_json::from_str(&line.unwrap()).unwrap();
+        assert_ne!(e["event"], "summary", "the run ended before it was killed: {e}");
+        if e["event"] == "progress" && e["stage"] == "s" && e["done"].as_u64() >= Some(steps) {
+            break;
+        }
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+}
+
+fn messages(r: &Run, stage: &str) -> Vec<String> {
+    r.events()
+        .into_iter()
+        .filter(|e| e["event"] == "message" && e["stage"] == stage)
+        .map(|e| e["text"].as_str().unwrap().to_string())
+        .collect()
+}
+
+/// The step count of a "resuming after K of 10 steps" message.
+fn resumed_after(r: &Run) -> Option<u64> {
+    messages(r, "s")
+        .iter()
+        .find_map(|m| m.strip_prefix("resuming after ")?.split(' ').next()?.parse().ok())
+}
+
+#[test]
+fn a_killed_stage_resumes_from_its_last_save_with_the_same_outputs() {
+    let clean = Project::new();
+    clean.file("p.yaml", &pipeline(2000));
+    let want = clean.run(&["run", "p.yaml", "--json", "-q"]).ok().outputs();
+
+    let p = Project::new();
+    p.file("p.yaml", &pipeline(2000));
+    kill_after(&p, 3);
+    assert_eq!(partials(&p).len(), 1, "the killed stage left its state");
+    let r = p.run(&["run", "p.yaml", "--json", "-q", "--save-every", "0"]).ok();
+    let after = resumed_after(&r).expect("the rerun resumes");
+    // Step 3 is reported before it is saved, so the kill may land between the two.
+    assert!((2..10).contains(&after), "resumed after {after} steps");
+    assert_eq!(r.statuses()["s"], "ran");
+    assert_eq!(r.outputs(), want, "a resumed run gives an uninterrupted run's outputs");
+    assert!(partials(&p).is_empty(), "the state goes once the outputs are stored");
+    let again = p.run(&["run", "p.yaml", "--json", "-q"]).ok();
+    assert!(again.with_status("ran").is_empty(), "{}", again.stdout);
+}
+
+#[test]
+fn force_starts_over_and_gc_removes_states_no_pipeline_needs() {
+    let p = Project::new();
+    p.file("p.yaml", &pipeline(2000));
+    kill_after(&p, 2);
+    assert_eq!(partials(&p).len(), 1);
+    let r = p.run(&["run", "p.yaml", "--json", "-q", "--force", "s"]).ok();
+    assert_eq!(resumed_after(&r), None, "--force ignores the saved state: {:?}", messages(&r, "s"));
+    assert!(partials(&p).is_empty());
+
+    // An interrupted run of other parameters: gc keeps its state while the file still asks
+    // for them, and removes it once the file changes.
+    p.file("p.yaml", &pipeline(3000));
+    kill_after(&p, 2);
+    let kept = p.run(&["gc", "p.yaml"]).ok();
+    assert!(kept.stdout.contains(" 0 partial states"), "{}", kept.stdout);
+    assert_eq!(partials(&p).len(), 1);
+    p.file("p.yaml", &pipeline(2000));
+    let gc = p.run(&["gc", "p.yaml"]).ok();
+    assert!(gc.stdout.contains(" 1 partial states"), "{}", gc.stdout);
+    assert!(partials(&p).is_empty());
+}
