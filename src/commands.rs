@@ -124,7 +124,7 @@ fn run(
             Some(o) => plan.with_ancestors(o),
             None => (0..plan.stages.len()).collect(),
         };
-        print_status(&plan, &states, Some(&selected), json);
+        print_status(&plan, &states, cache.as_ref(), Some(&selected), json);
         return Ok(exit::OK);
     }
     let dir = cache_dir(cache_args);
@@ -152,10 +152,15 @@ fn run(
 fn print_status(
     plan: &Plan<'_>,
     states: &[engine::StageState],
+    cache: Option<&Cache>,
     selected: Option<&BTreeSet<usize>>,
     json: bool,
 ) {
     let mut out = Stdout::default();
+    // Whether an interrupted run of the stage's current key saved a state to resume from.
+    let resumable = |s: &engine::StageState| {
+        !s.fresh && s.key.zip(cache).is_some_and(|(key, cache)| cache.partial_path(&key).is_file())
+    };
     let rows: Vec<(usize, &engine::StageState)> =
         states.iter().enumerate().filter(|(i, _)| selected.is_none_or(|s| s.contains(i))).collect();
     if json {
@@ -166,6 +171,7 @@ fn print_status(
                     "name": plan.stages[*i].name,
                     "fresh": s.fresh,
                     "reasons": s.reasons.iter().map(|r| r.to_string()).collect::<Vec<_>>(),
+                    "resumable": resumable(s),
                 })
             })
             .collect();
@@ -177,7 +183,10 @@ fn print_status(
         if s.fresh {
             out.line(&format!("fresh  {name}"));
         } else {
-            let reasons: Vec<String> = s.reasons.iter().map(|r| r.to_string()).collect();
+            let mut reasons: Vec<String> = s.reasons.iter().map(|r| r.to_string()).collect();
+            if resumable(s) {
+                reasons.push("an interrupted run saved its state; the next run resumes it".into());
+            }
             out.line(&format!("stale  {name}: {}", reasons.join("; ")));
         }
     }
@@ -194,7 +203,7 @@ fn status(
     let cache = existing_cache(cache_args)?;
     let states =
         engine::assess(&plan, cache.as_ref(), &BTreeSet::new()).context("cannot read the cache")?;
-    print_status(&plan, &states, None, json);
+    print_status(&plan, &states, cache.as_ref(), None, json);
     Ok(exit::OK)
 }
 

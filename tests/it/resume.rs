@@ -71,6 +71,12 @@ fn a_killed_stage_resumes_from_its_last_save_with_the_same_outputs() {
     p.file("p.yaml", &pipeline(2000));
     kill_after(&p, 3);
     assert_eq!(partials(&p).len(), 1, "the killed stage left its state");
+    let status = p.run(&["status", "p.yaml"]).ok();
+    assert!(
+        status.stdout.contains("stale  s: never run; an interrupted run saved its state"),
+        "{}",
+        status.stdout
+    );
     let r = p.run(&["run", "p.yaml", "--json", "-q", "--save-every", "0"]).ok();
     let after = resumed_after(&r).expect("the rerun resumes");
     // Step 3 is reported before it is saved, so the kill may land between the two.
