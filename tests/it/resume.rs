@@ -11,7 +11,9 @@ use serde_json::Value;
 
 use crate::support::{command, Project, Run};
 
-/// A source and a 2-second `sleep` of ten steps, saving after every step (`--save-every 0`).
+/// A source and a `sleep` of ten steps of `ms / 10` milliseconds each; runs save after every
+/// step (`--save-every 0`). The steps are long enough that a loaded machine still kills the run
+/// well before its end.
 fn pipeline(ms: u64) -> String {
     format!(
         "name: resume\nseed: 1\nstages:\n  c:\n    kind: constant\n    with: {{ value: 2, rows: 4 }}\n  s:\n    kind: sleep\n    inputs: {{ input: c.value }}\n    with: {{ ms: {ms} }}\noutputs:\n  s.output: out/s.parquet\n"
@@ -64,11 +66,11 @@ fn resumed_after(r: &Run) -> Option<u64> {
 #[test]
 fn a_killed_stage_resumes_from_its_last_save_with_the_same_outputs() {
     let clean = Project::new();
-    clean.file("p.yaml", &pipeline(2000));
+    clean.file("p.yaml", &pipeline(4000));
     let want = clean.run(&["run", "p.yaml", "--json", "-q"]).ok().outputs();
 
     let p = Project::new();
-    p.file("p.yaml", &pipeline(2000));
+    p.file("p.yaml", &pipeline(4000));
     kill_after(&p, 3);
     assert_eq!(partials(&p).len(), 1, "the killed stage left its state");
     let status = p.run(&["status", "p.yaml"]).ok();
@@ -91,7 +93,7 @@ fn a_killed_stage_resumes_from_its_last_save_with_the_same_outputs() {
 #[test]
 fn force_starts_over_and_gc_removes_states_no_pipeline_needs() {
     let p = Project::new();
-    p.file("p.yaml", &pipeline(2000));
+    p.file("p.yaml", &pipeline(4000));
     kill_after(&p, 2);
     assert_eq!(partials(&p).len(), 1);
     let r = p.run(&["run", "p.yaml", "--json", "-q", "--force", "s"]).ok();
@@ -100,12 +102,12 @@ fn force_starts_over_and_gc_removes_states_no_pipeline_needs() {
 
     // An interrupted run of other parameters: gc keeps its state while the file still asks
     // for them, and removes it once the file changes.
-    p.file("p.yaml", &pipeline(3000));
+    p.file("p.yaml", &pipeline(5000));
     kill_after(&p, 2);
     let kept = p.run(&["gc", "p.yaml"]).ok();
     assert!(kept.stdout.contains(" 0 partial states"), "{}", kept.stdout);
     assert_eq!(partials(&p).len(), 1);
-    p.file("p.yaml", &pipeline(2000));
+    p.file("p.yaml", &pipeline(4000));
     let gc = p.run(&["gc", "p.yaml"]).ok();
     assert!(gc.stdout.contains(" 1 partial states"), "{}", gc.stdout);
     assert!(partials(&p).is_empty());
