@@ -211,7 +211,7 @@ impl Cache {
     /// absent. Call it while holding the key's lock.
     pub fn get_partial(&self, key: &Digest) -> Result<Option<Vec<u8>>, CacheError> {
         let path = self.partial_path(key);
-        let bytes = match fs::read(&path) {
+        let mut bytes = match fs::read(&path) {
             Ok(bytes) => bytes,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(source) => return Err(CacheError::Io { path, source }),
@@ -221,7 +221,11 @@ impl Cache {
             (digest_bytes(&bytes[n + 1..]) == digest).then_some(n + 1)
         });
         match intact {
-            Some(start) => Ok(Some(bytes[start..].to_vec())),
+            Some(start) => {
+                // In place: a training state is hundreds of megabytes.
+                bytes.drain(..start);
+                Ok(Some(bytes))
+            }
             None => {
                 atomic::remove_file(&path)?;
                 Ok(None)

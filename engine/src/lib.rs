@@ -29,6 +29,6 @@ pub use load::{load_file, load_str, Document};
 pub use overrides::Override;
 pub use plan::{plan, Plan, PlannedStage};
 pub use stage::{
-    Artifact, ArtifactType, Context, Form, NoProgress, NoResume, Outputs, ParamError, Port,
-    ProgressSink, Registry, ResumeStore, Stage, StageError, StageKind,
+    Artifact, ArtifactType, Context, Form, NoProgress, Outputs, ParamError, Port, ProgressSink,
+    Registry, ResumeStore, Stage, StageError, StageKind,
 };

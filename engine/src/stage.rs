@@ -155,19 +155,6 @@ pub trait ResumeStore: Send + Sync {
     fn save(&self, state: &[u8]) -> Result<(), String>;
 }
 
-/// Saves nothing and has nothing: for `exec`, tests and runs that do not save.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct NoResume;
-
-impl ResumeStore for NoResume {
-    fn load(&self) -> Option<Vec<u8>> {
-        None
-    }
-    fn save(&self, _state: &[u8]) -> Result<(), String> {
-        Ok(())
-    }
-}
-
 /// What a running stage sees. Built by the engine (or by `exec` and tests through
 /// [`Context::new`]).
 pub struct Context {
@@ -175,8 +162,8 @@ pub struct Context {
     seed: u64,
     progress: Arc<dyn ProgressSink>,
     scratch: PathBuf,
-    resume: Arc<dyn ResumeStore>,
-    save_every: Option<Duration>,
+    /// Where to save resumable state and how often; `None`: the run saves nothing.
+    resume: Option<(Arc<dyn ResumeStore>, Duration)>,
 }
 
 impl Context {
@@ -186,14 +173,13 @@ impl Context {
         progress: Arc<dyn ProgressSink>,
         scratch: PathBuf,
     ) -> Self {
-        Self { inputs, seed, progress, scratch, resume: Arc::new(NoResume), save_every: None }
+        Self { inputs, seed, progress, scratch, resume: None }
     }
 
     /// The same context with a place to save resumable state, saved at most every
     /// `save_every` (`Duration::ZERO`: whenever the stage offers).
     pub fn with_resume(mut self, store: Arc<dyn ResumeStore>, save_every: Duration) -> Self {
-        self.resume = store;
-        self.save_every = Some(save_every);
+        self.resume = Some((store, save_every));
         self
     }
 
@@ -254,18 +240,20 @@ impl Context {
     /// The stage must check that it makes sense (it was written by the same kind version) and
     /// must produce, from it, exactly the outputs an uninterrupted run would.
     pub fn resume_state(&self) -> Option<Vec<u8>> {
-        self.resume.load()
+        self.resume.as_ref().and_then(|(store, _)| store.load())
     }
 
     /// Whether a state saved now would be due: saving is configured and `last_save` (the
     /// stage's start or its previous save) lies at least the interval back.
     pub fn save_due(&self, last_save: Instant) -> bool {
-        self.save_every.is_some_and(|every| last_save.elapsed() >= every)
+        self.resume.as_ref().is_some_and(|(_, every)| last_save.elapsed() >= *every)
     }
 
     /// Replaces the saved state of this stage (see [`Context::resume_state`]).
+    /// Does nothing when the run saves nothing.
     pub fn save_state(&self, state: &[u8]) -> Result<(), StageError> {
-        self.resume
+        let Some((store, _)) = &self.resume else { return Ok(()) };
+        store
             .save(state)
             .map_err(|e| StageError::failed(format!("cannot save the state to resume from: {e}")))
     }

@@ -8,6 +8,10 @@
 
 use std::time::Instant;
 
+use arrow::compute::concat_batches;
+use arrow::datatypes::Schema;
+use arrow::record_batch::RecordBatch;
+use engine::artifact::{parquet_to_table, table_to_parquet};
 use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
 use gan::{Architecture, Checkpoint, Dataset, LogRow, TrainConfig, Trainer};
 use schemars::JsonSchema;
@@ -193,10 +197,10 @@ pub(crate) fn check_resolution(ck: &Architecture, data: &Dataset) -> Result<(), 
 /// Run `iterations` steps with progress, then the checkpoint and log outputs.
 ///
 /// When the engine asks for it ([`Context::save_due`]), the trainer's checkpoint and the log
-/// rows so far are saved as the state to resume from; a later run of the same key that finds
-/// such a state continues from it. Training resumes exactly (the noise and batches of an
-/// iteration depend only on the seed and the iteration), so the outputs are byte for byte those
-/// of an uninterrupted run.
+/// so far are saved as the state to resume from; a later run of the same key that finds such a
+/// state continues from it. Training resumes exactly (the noise and batches of an iteration
+/// depend only on the seed and the iteration), so the outputs are byte for byte those of an
+/// uninterrupted run.
 pub(crate) fn drive(
     trainer: &mut Trainer,
     iterations: u64,
@@ -206,24 +210,31 @@ pub(crate) fn drive(
 ) -> Result<Outputs, StageError> {
     ctx.progress().set_total(iterations);
     let first = trainer.iteration;
-    let mut rows = Vec::with_capacity(iterations as usize);
+    let table = |rows: &[LogRow]| log_table(rows, with_quality_std).map_err(StageError::other);
+    // The log rows of an earlier, interrupted run of this stage, then this run's.
+    let mut earlier = table(&[])?;
     if let Some(state) = ctx.resume_state() {
-        match resume(trainer, &state, first, iterations) {
+        match resume(trainer, &state, first, iterations, &earlier.schema()) {
             Ok(saved) => {
+                earlier = saved;
+                let done = earlier.num_rows() as u64;
                 ctx.progress().message(&format!(
-                    "resuming an interrupted run after {} of {iterations} iterations",
-                    saved.len()
+                    "resuming an interrupted run after {done} of {iterations} iterations"
                 ));
-                ctx.progress().advance(saved.len() as u64);
-                rows = saved;
+                ctx.progress().advance(done);
             }
             Err(why) => ctx.progress().message(&format!(
                 "not resuming from the saved state ({why}); starting from the beginning"
             )),
         }
     }
+    let full_log = |rows: &[LogRow]| -> Result<RecordBatch, StageError> {
+        concat_batches(&earlier.schema(), [&earlier, &table(rows)?]).map_err(StageError::other)
+    };
+    let mut rows = Vec::with_capacity(iterations as usize - earlier.num_rows());
     let mut last_save = Instant::now();
-    while (rows.len() as u64) < iterations {
+    let done = |rows: &[LogRow]| (earlier.num_rows() + rows.len()) as u64;
+    while done(&rows) < iterations {
         let row = step(trainer).map_err(StageError::other)?;
         let mut text = format!(
             "it {} loss_d {:.4} loss_g {:.4} d_real {:.3} d_fake {:.3}",
@@ -235,121 +246,61 @@ pub(crate) fn drive(
         ctx.progress().message(&text);
         ctx.progress().advance(1);
         rows.push(row);
-        if (rows.len() as u64) < iterations && ctx.save_due(last_save) {
+        if done(&rows) < iterations && ctx.save_due(last_save) {
             let ck = trainer.checkpoint().and_then(|c| c.to_bytes()).map_err(StageError::other)?;
-            ctx.save_state(&encode_state(&ck, &rows))?;
+            let log = table_to_parquet(&full_log(&rows)?, &LOG).map_err(StageError::other)?;
+            ctx.save_state(&encode_state(&ck, &log))?;
             last_save = Instant::now();
         }
     }
     let bytes = trainer.checkpoint().and_then(|c| c.to_bytes()).map_err(StageError::other)?;
-    let log = log_table(&rows, with_quality_std).map_err(StageError::other)?;
     Ok(Outputs::from([
         ("checkpoint".to_string(), Artifact::File(bytes)),
-        ("log".to_string(), Artifact::Table(log)),
+        ("log".to_string(), Artifact::Table(full_log(&rows)?)),
     ]))
 }
 
 /// Restores `trainer` from a saved state of a run that started at iteration `first` and does
-/// `iterations`; returns the log rows it had written.
+/// `iterations`; returns the log it had written, which must have the `schema` of this run's.
 fn resume(
     trainer: &mut Trainer,
     state: &[u8],
     first: u64,
     iterations: u64,
-) -> Result<Vec<LogRow>, String> {
-    let (ck, rows) = decode_state(state).ok_or("it is damaged or of another version")?;
-    let ck = Checkpoint::from_bytes(&ck).map_err(|e| e.to_string())?;
-    let done =
-        ck.iteration.checked_sub(first).filter(|&d| d == rows.len() as u64 && d <= iterations);
+    schema: &Schema,
+) -> Result<RecordBatch, String> {
+    let (ck, log) = decode_state(state).ok_or("it is damaged or of another version")?;
+    let ck = Checkpoint::from_bytes(ck).map_err(|e| e.to_string())?;
+    let (log, _) = parquet_to_table(log.to_vec()).map_err(|e| e.to_string())?;
+    if log.schema().as_ref() != schema {
+        return Err("its log has other columns".to_string());
+    }
+    let rows = log.num_rows() as u64;
+    let done = ck.iteration.checked_sub(first).filter(|&d| d == rows && d <= iterations);
     if done.is_none() {
         return Err(format!(
-            "it is at iteration {} with {} log rows, this run goes from {first} to {}",
+            "it is at iteration {} with {rows} log rows, this run goes from {first} to {}",
             ck.iteration,
-            rows.len(),
             first + iterations
         ));
     }
     trainer.restore(&ck).map_err(|e| e.to_string())?;
-    Ok(rows)
+    Ok(log)
 }
 
 /// The first bytes of a saved training state (and its format version).
-const STATE_MAGIC: &[u8; 16] = b"pipeline-train-1";
+const STATE_MAGIC: &[u8; 16] = b"pipeline-train-2";
 
-/// A saved training state: the magic, the checkpoint's length and bytes, the row count and
-/// every log row (fixed-width little-endian fields, floats by their bits, so that a resumed log
-/// equals the uninterrupted one exactly).
-fn encode_state(checkpoint: &[u8], rows: &[LogRow]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(checkpoint.len() + 32 + rows.len() * 59);
-    out.extend_from_slice(STATE_MAGIC);
-    out.extend_from_slice(&(checkpoint.len() as u64).to_le_bytes());
-    out.extend_from_slice(checkpoint);
-    out.extend_from_slice(&(rows.len() as u64).to_le_bytes());
-    for r in rows {
-        out.extend_from_slice(&r.iteration.to_le_bytes());
-        for v in [r.loss_d, r.loss_g, r.d_real, r.d_fake] {
-            out.extend_from_slice(&v.to_bits().to_le_bytes());
-        }
-        out.push(r.d_updated as u8);
-        for v in [r.quality_mean, r.quality_std] {
-            out.push(v.is_some() as u8);
-            out.extend_from_slice(&v.unwrap_or(0.0).to_bits().to_le_bytes());
-        }
-    }
-    out
+/// A saved training state: the magic, the checkpoint's length (u64, little-endian) and bytes,
+/// then the log so far as Parquet (which keeps every float exactly).
+fn encode_state(checkpoint: &[u8], log: &[u8]) -> Vec<u8> {
+    [STATE_MAGIC.as_slice(), &(checkpoint.len() as u64).to_le_bytes(), checkpoint, log].concat()
 }
 
-/// The checkpoint bytes and log rows of [`encode_state`]; `None` for anything else.
-fn decode_state(bytes: &[u8]) -> Option<(Vec<u8>, Vec<LogRow>)> {
-    let mut r = Reader(bytes.strip_prefix(STATE_MAGIC.as_slice())?);
-    let n = usize::try_from(r.u64()?).ok()?;
-    let checkpoint = r.bytes(n)?.to_vec();
-    let count = usize::try_from(r.u64()?).ok()?;
-    let mut rows = Vec::with_capacity(count.min(r.0.len() / 59));
-    for _ in 0..count {
-        rows.push(LogRow {
-            iteration: r.u64()?,
-            loss_d: r.f64()?,
-            loss_g: r.f64()?,
-            d_real: r.f64()?,
-            d_fake: r.f64()?,
-            d_updated: r.flag()?,
-            quality_mean: r.optional()?,
-            quality_std: r.optional()?,
-            seconds: 0.0,
-        });
-    }
-    r.0.is_empty().then_some((checkpoint, rows))
-}
-
-/// Reads the fields of [`encode_state`] front to back.
-struct Reader<'a>(&'a [u8]);
-
-impl<'a> Reader<'a> {
-    fn bytes(&mut self, n: usize) -> Option<&'a [u8]> {
-        let (head, tail) = self.0.split_at_checked(n)?;
-        self.0 = tail;
-        Some(head)
-    }
-
-    fn u64(&mut self) -> Option<u64> {
-        Some(u64::from_le_bytes(self.bytes(8)?.try_into().ok()?))
-    }
-
-    fn f64(&mut self) -> Option<f64> {
-        self.u64().map(f64::from_bits)
-    }
-
-    fn flag(&mut self) -> Option<bool> {
-        Some(self.bytes(1)?[0] != 0)
-    }
-
-    /// A presence flag, then the value (written as 0 when absent).
-    fn optional(&mut self) -> Option<Option<f64>> {
-        let present = self.flag()?;
-        let v = self.f64()?;
-        Some(present.then_some(v))
-    }
+/// The checkpoint and log bytes of [`encode_state`]; `None` for anything else.
+fn decode_state(bytes: &[u8]) -> Option<(&[u8], &[u8])> {
+    let (len, rest) = bytes.strip_prefix(STATE_MAGIC.as_slice())?.split_first_chunk::<8>()?;
+    rest.split_at_checked(usize::try_from(u64::from_le_bytes(*len)).ok()?)
 }
 
 impl StageKind for TrainGan {
