@@ -4,7 +4,8 @@
 //! serde_yaml keeps no positions once a document is deserialized, so the text is read a second
 //! time with yaml-rust2's event parser, which marks every event. The same pass refuses
 //! duplicate mapping keys anywhere in the document (serde_yaml overwrites them silently when
-//! it fills a map), pointing at the second occurrence.
+//! it fills a map), pointing at the second occurrence, and merge keys (`<<`), which serde_yaml
+//! does not apply.
 
 use std::collections::BTreeMap;
 
@@ -152,6 +153,16 @@ impl Builder {
         let span = span_of(mark, len);
         if self.expecting_key() {
             if let Some(Frame::Mapping { path, key, seen }) = self.stack.last_mut() {
+                if text == "<<" && style == TScalarStyle::Plain {
+                    // serde_yaml 0.9 reads `<<` as an ordinary key, which would surface later
+                    // as a puzzling unknown parameter `<<.name`.
+                    self.error.get_or_insert(IndexError {
+                        span,
+                        message: "YAML merge keys (`<<: *name`) are not supported: write the \
+                                  keys out, or reuse a whole mapping with an alias (`with: *name`)"
+                            .to_string(),
+                    });
+                }
                 if let Some(first) = seen.get(text) {
                     let where_ = if path.is_empty() {
                         String::new()
@@ -250,6 +261,15 @@ mod tests {
         let e = Positions::index("name: x\nstages:\n  a: 1\n  a: 2\n").unwrap_err();
         assert_eq!(e.span.line, 4);
         assert_eq!(e.message, "duplicate key `a` in `stages` (first written at line 3)");
+    }
+
+    #[test]
+    fn refuses_merge_keys_but_not_a_quoted_key_of_that_name() {
+        let text = "x: &a { k: 1 }\ny:\n  <<: *a\n  j: 2\n";
+        let e = Positions::index(text).unwrap_err();
+        assert_eq!(e.span, Span { line: 3, col: 3, len: 2 });
+        assert!(e.message.starts_with("YAML merge keys"), "{}", e.message);
+        assert!(Positions::index("y:\n  '<<': 1\n").is_ok());
     }
 
     #[test]

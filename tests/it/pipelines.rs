@@ -1,5 +1,6 @@
-//! The shipped pipelines in `pipelines/`: `pipeline check` accepts every one, and a tiny variant
-//! of each (shrunk with `--set`) runs end to end.
+//! The shipped pipelines in `pipelines/`: `pipeline check` accepts every one (and every recorded
+//! experiment's `docs/results/*/pipeline.yaml`), and a tiny variant of each (shrunk with `--set`)
+//! runs end to end.
 
 use std::path::Path;
 use std::process::Command;
@@ -18,7 +19,14 @@ fn every_shipped_pipeline_checks() {
     let names: Vec<String> =
         files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
     assert_eq!(names, ["components.yaml", "grasp.yaml", "quick.yaml"]);
-    for file in &files {
+    // The pipelines of recorded experiments that are not a shipped file with `--set`.
+    let recorded: Vec<_> = std::fs::read_dir(root.join("docs/results"))
+        .unwrap()
+        .map(|e| e.unwrap().path().join("pipeline.yaml"))
+        .filter(|p| p.exists())
+        .collect();
+    assert!(!recorded.is_empty(), "no docs/results/*/pipeline.yaml");
+    for file in files.iter().chain(&recorded) {
         let out = Command::new(env!("CARGO_BIN_EXE_pipeline"))
             .arg("check")
             .arg(file)
