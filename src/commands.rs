@@ -335,8 +335,11 @@ fn verify(cache_args: &CacheArgs, json: bool) -> Result<u8> {
         out.json(&json!({ "clean": report.is_clean(), "report": report }));
     } else {
         out.line(&format!(
-            "{} objects ({} bytes), {} entries",
-            report.objects, report.bytes, report.entries
+            "{} objects ({} bytes), {} entries, {} partial states",
+            report.objects,
+            report.bytes,
+            report.entries,
+            report.partials + report.damaged_partials.len()
         ));
         for c in &report.corrupt {
             out.line(&format!(
@@ -347,6 +350,12 @@ fn verify(cache_args: &CacheArgs, json: bool) -> Result<u8> {
         }
         for p in &report.unparsable {
             out.line(&format!("damaged entry `{}`", p.display()));
+        }
+        for p in &report.damaged_partials {
+            out.line(&format!(
+                "damaged partial state `{}` (the next run of its key ignores it and starts over)",
+                p.display()
+            ));
         }
         for m in &report.missing {
             out.line(&format!("entry {} names missing output `{}` = {}", m.key, m.port, m.digest));

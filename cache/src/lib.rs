@@ -216,11 +216,7 @@ impl Cache {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(source) => return Err(CacheError::Io { path, source }),
         };
-        let intact = bytes.iter().position(|&b| b == b'\n').and_then(|n| {
-            let digest: Digest = std::str::from_utf8(&bytes[..n]).ok()?.parse().ok()?;
-            (digest_bytes(&bytes[n + 1..]) == digest).then_some(n + 1)
-        });
-        match intact {
+        match partial_payload(&bytes) {
             Some(start) => {
                 // In place: a training state is hundreds of megabytes.
                 bytes.drain(..start);
@@ -231,6 +227,12 @@ impl Cache {
                 Ok(None)
             }
         }
+    }
+
+    /// The key of a file in `partial/`, when its name is `<key>.state`.
+    pub(crate) fn partial_key(path: &Path) -> Option<Digest> {
+        let name = path.file_name()?.to_str()?;
+        name.strip_suffix(".state")?.parse().ok()
     }
 
     /// Replaces the partial state of `key` (atomically, like every write). Call it while
@@ -379,4 +381,12 @@ fn remove_if_same_file(file: &File, path: &Path) -> Result<(), CacheError> {
     #[cfg(not(unix))]
     let _ = file;
     atomic::remove_file(path)
+}
+
+/// Where the state inside a stored partial-state file starts (after its digest line), when the
+/// file is intact: the line parses as a digest and the rest hashes to it.
+pub(crate) fn partial_payload(file: &[u8]) -> Option<usize> {
+    let n = file.iter().position(|&b| b == b'\n')?;
+    let digest: Digest = std::str::from_utf8(&file[..n]).ok()?.parse().ok()?;
+    (digest_bytes(&file[n + 1..]) == digest).then_some(n + 1)
 }

@@ -1,4 +1,4 @@
-//! `verify` (rehash everything, check every entry) and `gc` (delete what no kept entry needs).
+//! `verify` (rehash everything, check every entry and partial state) and `gc` (delete what no kept entry needs).
 
 use std::collections::BTreeSet;
 use std::fs::{self, File};
@@ -26,7 +26,12 @@ pub struct VerifyReport {
     pub unparsable: Vec<PathBuf>,
     /// Outputs that entries name but that were not stored when `verify` started.
     pub missing: Vec<MissingOutput>,
-    /// Files in `objects/` or `entries/` whose names the layout does not explain.
+    /// Intact partial states (what interrupted runs saved to resume from).
+    pub partials: usize,
+    /// Partial states that are truncated or do not hash to their digest line. Left in place:
+    /// the next run of their key ignores and removes them, and starts over.
+    pub damaged_partials: Vec<PathBuf>,
+    /// Files in `objects/`, `entries/` or `partial/` whose names the layout does not explain.
     pub stray: Vec<PathBuf>,
     /// Files in `tmp/`: writes in progress, or leftovers of killed writers that the next
     /// exclusive open deletes. Not a defect.
@@ -54,10 +59,11 @@ pub struct MissingOutput {
 }
 
 impl VerifyReport {
-    /// No corrupt objects, damaged entries, missing outputs or stray files.
+    /// No corrupt objects, damaged entries or partial states, missing outputs or stray files.
     pub fn is_clean(&self) -> bool {
         self.corrupt.is_empty()
             && self.unparsable.is_empty()
+            && self.damaged_partials.is_empty()
             && self.missing.is_empty()
             && self.stray.is_empty()
     }
@@ -209,6 +215,24 @@ pub(crate) fn verify(cache: &Cache) -> Result<VerifyReport, CacheError> {
         }
     }
 
+    // One at a time: a training state can be hundreds of megabytes.
+    for path in read_dir_sorted(&root.join("partial"))? {
+        if Cache::partial_key(&path).is_none() {
+            report.stray.push(path);
+            continue;
+        }
+        let bytes = match fs::read(&path) {
+            Ok(bytes) => bytes,
+            // Removed since listed: its run finished.
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(source) => return Err(CacheError::Io { path, source }),
+        };
+        match crate::partial_payload(&bytes) {
+            Some(_) => report.partials += 1,
+            None => report.damaged_partials.push(path),
+        }
+    }
+
     let tmp = root.join("tmp");
     report.temp_files = read_dir_sorted(&tmp)?
         .iter()
@@ -283,12 +307,7 @@ pub(crate) fn gc(
     }
 
     for path in read_dir_sorted(&root.join("partial"))? {
-        let key = path
-            .file_name()
-            .and_then(|n| n.to_str())
-            .and_then(|n| n.strip_suffix(".state"))
-            .and_then(|hex| hex.parse::<Digest>().ok());
-        if !key.is_some_and(|key| keep.contains(&key)) {
+        if !Cache::partial_key(&path).is_some_and(|key| keep.contains(&key)) {
             report.partials_removed += 1;
             delete(&path, &mut report)?;
         }

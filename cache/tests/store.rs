@@ -347,6 +347,32 @@ fn partial_states_round_trip_are_replaced_and_read_as_absent_when_damaged() {
 }
 
 #[test]
+fn verify_counts_partial_states_and_reports_damaged_and_stray_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = Cache::open(dir.path()).unwrap();
+    let (k1, k2) = (digest_bytes(b"k1"), digest_bytes(b"k2"));
+    cache.put_partial(&k1, b"after 3 steps").unwrap();
+    cache.put_partial(&k2, &vec![7u8; 100_000]).unwrap();
+    let clean = cache.verify().unwrap();
+    assert!(clean.is_clean(), "{clean:?}");
+    assert_eq!(clean.partials, 2);
+
+    flip_byte(&cache.partial_path(&k2), 90_000);
+    let stray = cache.root().join("partial").join("notes.txt");
+    fs::write(&stray, b"?").unwrap();
+    let report = cache.verify().unwrap();
+    assert!(!report.is_clean());
+    assert_eq!(report.partials, 1);
+    assert_eq!(report.damaged_partials, vec![cache.partial_path(&k2)]);
+    assert_eq!(report.stray, vec![stray]);
+    // verify leaves it; the next read of the key discards it.
+    assert!(cache.partial_path(&k2).exists());
+    assert_eq!(cache.get_partial(&k2).unwrap(), None);
+    assert!(!cache.partial_path(&k2).exists());
+    assert_eq!(cache.get_partial(&k1).unwrap().as_deref(), Some(&b"after 3 steps"[..]));
+}
+
+#[test]
 fn gc_removes_the_partial_states_of_keys_it_does_not_keep() {
     let dir = tempfile::tempdir().unwrap();
     let cache = Cache::open(dir.path()).unwrap();

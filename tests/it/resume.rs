@@ -73,6 +73,9 @@ fn a_killed_stage_resumes_from_its_last_save_with_the_same_outputs() {
     p.file("p.yaml", &pipeline(4000));
     kill_after(&p, 3);
     assert_eq!(partials(&p).len(), 1, "the killed stage left its state");
+    let verify = p.run(&["verify"]).ok();
+    assert!(verify.stdout.contains(" entries, 1 partial states\n"), "{}", verify.stdout);
+    assert!(verify.stdout.trim_end().ends_with("clean"), "{}", verify.stdout);
     let status = p.run(&["status", "p.yaml"]).ok();
     assert!(
         status.stdout.contains("stale  s: never run; an interrupted run saved its state"),
