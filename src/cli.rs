@@ -143,7 +143,7 @@ pub enum Command {
         #[arg(long, value_name = "DIR")]
         out: PathBuf,
     },
-    /// Rehash every object in the cache and check every entry
+    /// Rehash every object and partial state in the cache and check every entry
     #[command(after_help = "Example:\n  pipeline verify --cache-dir .pipeline")]
     Verify {
         #[arg(long)]
