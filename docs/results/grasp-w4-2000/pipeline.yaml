@@ -5,7 +5,7 @@
 # batches of the iterations it starts from, so gan2's checkpoint is byte for byte the one of
 # 2000 straight iterations (stages/tests/training_stages.rs checks this), and everything after
 # it is what `pipeline run pipelines/grasp.yaml` with the grasp-w4 overrides and
-# --set gan.iterations=2000 computes.
+# --set gan.iterations=2000 computes, but for the histogram's title (which names this run).
 name: grasp
 seed: 7
 stages:
