@@ -29,7 +29,8 @@ pub struct CacheArgs {
 /// Parameter overrides.
 #[derive(Debug, clap::Args)]
 pub struct SetArgs {
-    /// Override a parameter: `stage.param=value` (nested with dots; the value is YAML)
+    /// Override a parameter: `stage.param=value` (nested with dots; the value is YAML); one
+    /// instance of a sweep: `stage@seed=3.param=value`; a sweep's axis: `stage.matrix.seed=[1,2,3]`
     #[arg(long = "set", value_name = "STAGE.PARAM=VALUE")]
     pub set: Vec<String>,
 }
@@ -38,16 +39,17 @@ pub struct SetArgs {
 pub enum Command {
     /// Run what is stale, reuse the rest, write `outputs:`
     #[command(
-        after_help = "Examples:\n  pipeline run pipelines/quick.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800 --jobs 4\n  pipeline run pipelines/grasp.yaml --only gan --json"
+        after_help = "Examples:\n  pipeline run pipelines/quick.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800 --jobs 4\n  pipeline run pipelines/grasp.yaml --only gan --json\n  pipeline run pipelines/quick-seeds.yaml --set gan.matrix.seed=[1,2,3,4,5]\n  pipeline run pipelines/quick-seeds.yaml --only 'pg@seed=2'"
     )]
     Run {
         file: PathBuf,
         #[command(flatten)]
         set: SetArgs,
-        /// Run only this stage and what it depends on (repeatable)
+        /// Run only this stage (every instance of it, or one: `gan@seed=3`) and what it depends on
+        /// (repeatable)
         #[arg(long, value_name = "STAGE")]
         only: Vec<String>,
-        /// Recompute this stage even when it is cached (repeatable)
+        /// Recompute this stage (or instance) even when it is cached (repeatable)
         #[arg(long, value_name = "STAGE")]
         force: Vec<String>,
         /// Worker threads [default: the number of cores]
@@ -90,8 +92,10 @@ pub enum Command {
         #[command(flatten)]
         set: SetArgs,
     },
-    /// Print the stage graph
-    #[command(after_help = "Example:\n  pipeline dag pipelines/grasp.yaml --format mermaid")]
+    /// Print the stage graph (the instances of a sweep grouped by their stage)
+    #[command(
+        after_help = "Examples:\n  pipeline dag pipelines/grasp.yaml --format mermaid\n  pipeline dag pipelines/quick-seeds.yaml --format dot | dot -Tsvg > dag.svg"
+    )]
     Dag {
         file: PathBuf,
         #[arg(long, value_enum, default_value_t = DagFormat::Text)]
@@ -100,11 +104,12 @@ pub enum Command {
     /// Copy one artifact out of the cache (Parquet; CSV when PATH ends in .csv; files as they are;
     /// meshes as OBJ/PLY/STL files with --mesh-format)
     #[command(
-        after_help = "Examples:\n  pipeline export pipelines/grasp.yaml quality_pg.scores -o scores.parquet\n  pipeline export pipelines/grasp.yaml mesh_pg.meshes --mesh-format obj -o meshes/"
+        after_help = "Examples:\n  pipeline export pipelines/grasp.yaml quality_pg.scores -o scores.parquet\n  pipeline export pipelines/grasp.yaml mesh_pg.meshes --mesh-format obj -o meshes/\n  pipeline export pipelines/quick-seeds.yaml 'quality_pg@seed=3.scores' -o seed3.parquet\n  pipeline export pipelines/quick-seeds.yaml 'quality_pg.scores[*]' -o all.csv"
     )]
     Export {
         file: PathBuf,
-        /// `stage.port`
+        /// `stage.port`; one instance of a sweep: `stage@seed=3.port`; every instance in one
+        /// table with the axis columns: `stage.port[*]`
         artifact: String,
         #[arg(short = 'o', long = "output", value_name = "PATH")]
         output: PathBuf,

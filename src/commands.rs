@@ -30,7 +30,19 @@ pub fn dispatch(command: Command) -> Result<u8> {
         }
         Command::Check { file, set } => {
             let plan = load(&registry, &file, &set.set)?;
-            Stdout::default().line(&format!("{}: ok ({} stages)", plan.origin, plan.stages.len()));
+            let bases: BTreeSet<&str> =
+                plan.stages.iter().map(|s| s.instance_of.as_str()).collect();
+            let line = if plan.has_instances() {
+                format!(
+                    "{}: ok ({} stages, {} instances)",
+                    plan.origin,
+                    bases.len(),
+                    plan.stages.len()
+                )
+            } else {
+                format!("{}: ok ({} stages)", plan.origin, plan.stages.len())
+            };
+            Stdout::default().line(&line);
             Ok(exit::OK)
         }
         Command::Dag { file, format } => {
@@ -81,19 +93,14 @@ fn existing_cache(args: &CacheArgs) -> Result<Option<Cache>> {
     ))
 }
 
+/// The instances that `--only`/`--force` selectors name (a stage name selects every instance).
 fn stage_set(plan: &Plan<'_>, names: &[String], flag: &str) -> Result<BTreeSet<usize>> {
-    names
-        .iter()
-        .map(|n| {
-            plan.index_of(n).ok_or_else(|| {
-                Usage(format!(
-                    "`{flag} {n}`: the pipeline has no stage `{n}`{}",
-                    did_you_mean(suggest(n, plan.stages.iter().map(|s| s.name.as_str())))
-                ))
-                .into()
-            })
-        })
-        .collect()
+    let mut out = BTreeSet::new();
+    for n in names {
+        let found = plan.select(n).map_err(|e| Usage(format!("`{flag} {n}`: {e}")))?;
+        out.extend(found);
+    }
+    Ok(out)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -167,12 +174,18 @@ fn print_status(
         let stages: Vec<_> = rows
             .iter()
             .map(|(i, s)| {
-                json!({
-                    "name": plan.stages[*i].name,
+                let stage = &plan.stages[*i];
+                let mut row = json!({
+                    "name": stage.name,
                     "fresh": s.fresh,
                     "reasons": s.reasons.iter().map(|r| r.to_string()).collect::<Vec<_>>(),
                     "resumable": resumable(s),
-                })
+                });
+                if !stage.axes.is_empty() {
+                    row["instance_of"] = json!(stage.instance_of);
+                    row["axes"] = json!(stage.axis_values);
+                }
+                row
             })
             .collect();
         out.json(&json!({ "stages": stages }));
@@ -207,51 +220,124 @@ fn status(
     Ok(exit::OK)
 }
 
+/// The stages of `plan` grouped by the stage they are instances of, in plan order.
+fn groups<'p>(plan: &'p Plan<'_>) -> Vec<(&'p str, Vec<usize>)> {
+    let mut out: Vec<(&str, Vec<usize>)> = Vec::new();
+    for (i, s) in plan.stages.iter().enumerate() {
+        match out.iter_mut().find(|(b, _)| *b == s.instance_of) {
+            Some((_, v)) => v.push(i),
+            None => out.push((s.instance_of.as_str(), vec![i])),
+        }
+    }
+    out
+}
+
+/// How an input reads in `dag`: `prior.voxels`, or `quality.scores[*]` for a gathered one.
+fn input_text(plan: &Plan<'_>, input: &engine::Input) -> String {
+    match input {
+        engine::Input::One(src) => format!("{}.{}", plan.stages[src.stage].name, src.port),
+        engine::Input::Gather(sources) => {
+            let first = &sources[0];
+            format!(
+                "{}.{}[*] ({} instances)",
+                plan.stages[first.stage].instance_of,
+                first.port,
+                sources.len()
+            )
+        }
+    }
+}
+
 fn dag(plan: &Plan<'_>, format: DagFormat) -> String {
     let mut lines = Vec::new();
+    let expanded = |i: usize| !plan.stages[i].axes.is_empty();
+    // Node ids for dot and mermaid: the stage name, or `base_K` for its K-th instance.
+    let mut ids = vec![String::new(); plan.stages.len()];
+    for (base, members) in groups(plan) {
+        for (k, &i) in members.iter().enumerate() {
+            ids[i] = if expanded(i) { format!("{base}_{k}") } else { base.to_string() };
+        }
+    }
     let edges = || {
         plan.stages.iter().enumerate().flat_map(move |(i, s)| {
-            s.inputs.iter().map(move |(port, src)| (src.stage, src.port.as_str(), i, port.as_str()))
+            s.inputs.iter().flat_map(move |(port, input)| {
+                input
+                    .sources()
+                    .iter()
+                    .map(move |src| (src.stage, src.port.as_str(), i, port.as_str()))
+            })
         })
     };
+    let over = |i: usize| plan.stages[i].axes.keys().cloned().collect::<Vec<_>>().join(", ");
     match format {
         DagFormat::Text => {
-            for s in &plan.stages {
-                lines.push(format!("{} ({})", s.name, s.kind.kind()));
-                for (port, src) in &s.inputs {
-                    lines.push(format!("  {port} ← {}.{}", plan.stages[src.stage].name, src.port));
+            for (base, members) in groups(plan) {
+                let kind = plan.stages[members[0]].kind.kind();
+                if !expanded(members[0]) {
+                    lines.push(format!("{base} ({kind})"));
+                    for (port, input) in &plan.stages[members[0]].inputs {
+                        lines.push(format!("  {port} ← {}", input_text(plan, input)));
+                    }
+                    continue;
+                }
+                let n = members.len();
+                let what = if n == 1 { "instance" } else { "instances" };
+                lines.push(format!("{base} ({kind}): {n} {what} over {}", over(members[0])));
+                for &i in &members {
+                    lines.push(format!("  {}", plan.stages[i].name));
+                    for (port, input) in &plan.stages[i].inputs {
+                        lines.push(format!("    {port} ← {}", input_text(plan, input)));
+                    }
                 }
             }
         }
         DagFormat::Dot => {
             lines.push(format!("digraph \"{}\" {{", plan.name));
             lines.push("  rankdir=LR;".into());
-            for s in &plan.stages {
-                lines.push(format!(
-                    "  \"{}\" [label=\"{}\\n({})\"];",
-                    s.name,
-                    s.name,
-                    s.kind.kind()
-                ));
+            for (base, members) in groups(plan) {
+                let kind = plan.stages[members[0]].kind.kind();
+                if !expanded(members[0]) {
+                    lines.push(format!("  \"{base}\" [label=\"{base}\\n({kind})\"];"));
+                    continue;
+                }
+                lines.push(format!("  subgraph \"cluster_{base}\" {{"));
+                lines.push(format!("    label=\"{base} ({kind}) over {}\";", over(members[0])));
+                for &i in &members {
+                    let label: Vec<String> =
+                        plan.stages[i].axes.iter().map(|(a, v)| format!("{a}={v}")).collect();
+                    lines.push(format!("    \"{}\" [label=\"{}\"];", ids[i], label.join("\\n")));
+                }
+                lines.push("  }".into());
             }
             for (from, from_port, to, port) in edges() {
                 lines.push(format!(
                     "  \"{}\" -> \"{}\" [label=\"{from_port} → {port}\"];",
-                    plan.stages[from].name, plan.stages[to].name
+                    ids[from], ids[to]
                 ));
             }
             lines.push("}".into());
         }
         DagFormat::Mermaid => {
             lines.push("flowchart LR".into());
-            for s in &plan.stages {
-                lines.push(format!("  {}[\"{}<br/>({})\"]", s.name, s.name, s.kind.kind()));
+            for (base, members) in groups(plan) {
+                let kind = plan.stages[members[0]].kind.kind();
+                if !expanded(members[0]) {
+                    lines.push(format!("  {base}[\"{base}<br/>({kind})\"]"));
+                    continue;
+                }
+                lines.push(format!(
+                    "  subgraph {base} [\"{base} ({kind}) over {}\"]",
+                    over(members[0])
+                ));
+                for &i in &members {
+                    let label: Vec<String> =
+                        plan.stages[i].axes.iter().map(|(a, v)| format!("{a}={v}")).collect();
+                    lines.push(format!("    {}[\"{}\"]", ids[i], label.join("<br/>")));
+                }
+                lines.push("  end".into());
             }
             for (from, from_port, to, port) in edges() {
-                lines.push(format!(
-                    "  {} -->|{from_port} → {port}| {}",
-                    plan.stages[from].name, plan.stages[to].name
-                ));
+                lines.push(format!("  {} -->|{from_port} → {port}| {}", ids[from], ids[to]));
             }
         }
     }
@@ -268,16 +354,33 @@ fn export(
     cache_args: &CacheArgs,
 ) -> Result<u8> {
     let plan = load(registry, file, set)?;
-    let Some((stage, port)) = artifact.split_once('.') else {
-        return Err(Usage(format!("`{artifact}` must be written `stage.port`")).into());
+    let (body, gather) = match artifact.strip_suffix("[*]") {
+        Some(b) => (b, true),
+        None => (artifact, false),
     };
-    let Some(i) = plan.index_of(stage) else {
+    let Some((stage, port)) = body.rsplit_once('.') else {
         return Err(Usage(format!(
-            "the pipeline has no stage `{stage}`{}",
-            did_you_mean(suggest(stage, plan.stages.iter().map(|s| s.name.as_str())))
+            "`{artifact}` must be written `stage.port` (an instance: `stage@axis=value.port`; \
+             every instance in one table: `stage.port[*]`)"
         ))
         .into());
     };
+    let picked = plan.select(stage).map_err(Usage)?;
+    if picked.len() > 1 && !gather {
+        let names: Vec<&str> =
+            picked.iter().take(3).map(|&i| plan.stages[i].name.as_str()).collect();
+        return Err(Usage(format!(
+            "`{stage}` has {} instances: name one (e.g. `{}.{port}`), or export them all as one \
+             table with `{stage}.{port}[*]`",
+            picked.len(),
+            names[0]
+        ))
+        .into());
+    }
+    if gather && plan.stages[picked[0]].axes.is_empty() {
+        return Err(Usage(format!("`[*]` gathers instances, but `{stage}` is not expanded")).into());
+    }
+    let i = picked[0];
     let Some(ty) = plan.output_type(i, port) else {
         let names: Vec<&str> = plan.stages[i].kind.outputs().iter().map(|p| p.name).collect();
         return Err(Usage(format!(
@@ -286,6 +389,9 @@ fn export(
         ))
         .into());
     };
+    if gather && ty.form != engine::Form::Table {
+        return Err(Usage(format!("`[*]` gathers tables, but `{stage}.{port}` is a file")).into());
+    }
     if let Some(f) = mesh_format.filter(|f| !stages::artifacts::meshes::is_export_format(f)) {
         return Err(Usage(format!("unknown --mesh-format `{f}`: expected obj, ply or stl")).into());
     }
@@ -299,18 +405,42 @@ fn export(
     let cache = existing_cache(cache_args)?;
     let states =
         engine::assess(&plan, cache.as_ref(), &BTreeSet::new()).context("cannot read the cache")?;
-    let (Some(cache), Some(outputs)) = (cache, states[i].outputs.as_ref()) else {
+    let Some(cache) = cache else {
         return Err(Usage(format!("stage `{stage}` has no cached result for its current parameters and inputs; run the pipeline first")).into());
     };
-    let Some(digest) = outputs.get(port).copied() else {
-        return Err(Usage(format!(
-            "the cached result of stage `{stage}` has no output `{port}`; run the pipeline again"
-        ))
-        .into());
+    let mut members = Vec::with_capacity(picked.len());
+    for &j in &picked {
+        let name = &plan.stages[j].name;
+        let Some(outputs) = states[j].outputs.as_ref() else {
+            return Err(Usage(format!("stage `{name}` has no cached result for its current parameters and inputs; run the pipeline first")).into());
+        };
+        let Some(digest) = outputs.get(port).copied() else {
+            return Err(Usage(format!(
+                "the cached result of stage `{name}` has no output `{port}`; run the pipeline again"
+            ))
+            .into());
+        };
+        let bytes = cache.get_object(&digest).with_context(|| {
+            format!("cannot read `{name}.{port}`; run the pipeline again to recompute it")
+        })?;
+        members.push((j, bytes));
+    }
+    let bytes = if gather {
+        let mut tables = Vec::with_capacity(members.len());
+        for (j, bytes) in members {
+            let (batch, _) = engine::artifact::parquet_to_table(bytes).with_context(|| {
+                format!("cannot read `{}.{port}` as a table", plan.stages[j].name)
+            })?;
+            tables.push((&plan.stages[j].axis_values, batch));
+        }
+        let refs: Vec<_> = tables.iter().map(|(t, b)| (*t, b)).collect();
+        let table = engine::artifact::gather_tables(&refs)
+            .with_context(|| format!("cannot gather `{artifact}`"))?;
+        engine::artifact::table_to_parquet(&table, &ty)
+            .with_context(|| format!("cannot write `{artifact}`"))?
+    } else {
+        members.remove(0).1
     };
-    let bytes = cache.get_object(&digest).with_context(|| {
-        format!("cannot read `{artifact}`; run the pipeline again to recompute it")
-    })?;
     if let Some(format) = mesh_format {
         let (batch, _) = engine::artifact::parquet_to_table(bytes)
             .with_context(|| format!("cannot read `{artifact}` as a table"))?;

@@ -131,6 +131,101 @@ pub fn parquet_to_table(bytes: Vec<u8>) -> Result<(RecordBatch, Option<String>),
     Ok((batch, found))
 }
 
+/// Schema metadata of a gathered table: the JSON list of its axis columns' names.
+pub const AXES_KEY: &str = "pipeline.axes";
+
+/// Why members of a gathered input could not be put into one table.
+#[derive(Debug, thiserror::Error)]
+pub enum GatherError {
+    #[error("axis `{0}` has the name of a column of the gathered table; rename the axis")]
+    Clash(String),
+    #[error("the instances' tables have different columns")]
+    Columns(#[source] arrow::error::ArrowError),
+}
+
+/// One table of every member's rows, in the given order, with one column per axis first
+/// (named by the axis; int64 when every value is a whole number, float64 when every value is a
+/// number, boolean, else utf8) and the axis names in the schema metadata under [`AXES_KEY`].
+/// The other metadata is the first member's. This is what a stage sees on a `stage.port[*]`
+/// input and what an `outputs:` entry `stage.port[*]` writes.
+pub fn gather_tables(
+    members: &[(&std::collections::BTreeMap<String, serde_json::Value>, &RecordBatch)],
+) -> Result<RecordBatch, GatherError> {
+    use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int64Array, StringArray};
+    use arrow::datatypes::{DataType, Field};
+    use serde_json::Value;
+
+    let axes: Vec<String> =
+        members.first().map(|(t, _)| t.keys().cloned().collect()).unwrap_or_default();
+    let first_schema = members.first().map(|(_, b)| b.schema());
+    let mut fields: Vec<Field> = Vec::new();
+    let mut kinds = Vec::new();
+    for axis in &axes {
+        if first_schema.as_ref().is_some_and(|s| s.field_with_name(axis).is_ok()) {
+            return Err(GatherError::Clash(axis.clone()));
+        }
+        let values: Vec<&Value> = members.iter().filter_map(|(t, _)| t.get(axis)).collect();
+        let ty = if values.iter().all(|v| v.as_i64().is_some()) {
+            DataType::Int64
+        } else if values.iter().all(|v| v.is_number()) {
+            DataType::Float64
+        } else if values.iter().all(|v| v.is_boolean()) {
+            DataType::Boolean
+        } else {
+            DataType::Utf8
+        };
+        fields.push(Field::new(axis, ty.clone(), false));
+        kinds.push(ty);
+    }
+    let mut metadata = first_schema.as_ref().map(|s| s.metadata().clone()).unwrap_or_default();
+    metadata.insert(AXES_KEY.to_string(), serde_json::to_string(&axes).unwrap_or_default());
+    if let Some(s) = &first_schema {
+        fields.extend(s.fields().iter().map(|f| f.as_ref().clone()));
+    }
+    let schema = Arc::new(Schema::new_with_metadata(fields, metadata));
+    let mut batches = Vec::with_capacity(members.len());
+    for (tags, batch) in members {
+        let n = batch.num_rows();
+        let mut columns: Vec<ArrayRef> = Vec::with_capacity(schema.fields().len());
+        for (axis, ty) in axes.iter().zip(&kinds) {
+            let v = tags.get(axis).cloned().unwrap_or(Value::Null);
+            let column: ArrayRef = match ty {
+                DataType::Int64 => Arc::new(Int64Array::from(vec![v.as_i64().unwrap_or(0); n])),
+                DataType::Float64 => {
+                    Arc::new(Float64Array::from(vec![v.as_f64().unwrap_or(0.0); n]))
+                }
+                DataType::Boolean => {
+                    Arc::new(BooleanArray::from(vec![v.as_bool().unwrap_or(false); n]))
+                }
+                _ => {
+                    let text = match &v {
+                        Value::String(s) => s.clone(),
+                        other => other.to_string(),
+                    };
+                    Arc::new(StringArray::from(vec![text; n]))
+                }
+            };
+            columns.push(column);
+        }
+        columns.extend(batch.columns().iter().cloned());
+        batches.push(RecordBatch::try_new(schema.clone(), columns).map_err(GatherError::Columns)?);
+    }
+    if batches.is_empty() {
+        return Ok(RecordBatch::new_empty(schema));
+    }
+    arrow::compute::concat_batches(&schema, &batches).map_err(GatherError::Columns)
+}
+
+/// The axis columns of a gathered table (empty for any other table).
+pub fn gathered_axes(batch: &RecordBatch) -> Vec<String> {
+    batch
+        .schema()
+        .metadata()
+        .get(AXES_KEY)
+        .and_then(|s| serde_json::from_str(s).ok())
+        .unwrap_or_default()
+}
+
 /// `batch` as CSV with a header row.
 pub fn table_to_csv(batch: &RecordBatch) -> Result<Vec<u8>, ArtifactError> {
     let mut out = Vec::new();
@@ -225,6 +320,34 @@ mod tests {
     fn garbage_is_an_error_not_a_panic() {
         assert!(parquet_to_table(b"PAR1 not really".to_vec()).is_err());
         assert!(parquet_to_table(Vec::new()).is_err());
+    }
+
+    #[test]
+    fn gathering_adds_typed_axis_columns_and_names_them() {
+        use serde_json::json;
+        use std::collections::BTreeMap;
+        let t = table().project(&[0, 1]).unwrap();
+        let a = BTreeMap::from([("seed".to_string(), json!(3)), ("w".to_string(), json!("w4"))]);
+        let b = BTreeMap::from([("seed".to_string(), json!(10)), ("w".to_string(), json!("w2"))]);
+        let g = gather_tables(&[(&a, &t), (&b, &t)]).unwrap();
+        assert_eq!(g.num_rows(), 6);
+        assert_eq!(gathered_axes(&g), ["seed", "w"]);
+        assert_eq!(g.schema().field(0).data_type(), &DataType::Int64);
+        assert_eq!(g.schema().field(1).data_type(), &DataType::Utf8);
+        assert_eq!(g.schema().field(2).name(), "id");
+        assert_eq!(g.schema().metadata().get("resolution").map(String::as_str), Some("32"));
+        let seeds = g.column(0).as_any().downcast_ref::<arrow::array::Int64Array>().unwrap();
+        assert_eq!(seeds.values(), &[3, 3, 3, 10, 10, 10]);
+        // Mixed numbers are floats; an axis named like a column is refused.
+        let c = BTreeMap::from([("seed".to_string(), json!(0.5)), ("w".to_string(), json!("x"))]);
+        let g = gather_tables(&[(&a, &t), (&c, &t)]).unwrap();
+        assert_eq!(g.schema().field(0).data_type(), &DataType::Float64);
+        let clash = BTreeMap::from([("score".to_string(), json!(1))]);
+        assert!(matches!(gather_tables(&[(&clash, &t)]), Err(GatherError::Clash(_))));
+        // The gathered table goes through Parquet with its axes.
+        let bytes = table_to_parquet(&g, &T).unwrap();
+        let (back, _) = parquet_to_table(bytes).unwrap();
+        assert_eq!(gathered_axes(&back), ["seed", "w"]);
     }
 
     #[test]

@@ -62,8 +62,15 @@ pub enum Event {
 /// One stage in the summary.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SummaryStage {
+    /// The instance name (`gan@seed=3`), or the stage's name when it is not expanded.
     pub name: String,
     pub kind: String,
+    /// For an instance of an expanded stage: the stage's name as written.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub instance_of: Option<String>,
+    /// For an instance: its axis values.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub axes: BTreeMap<String, serde_json::Value>,
     pub status: Status,
     pub key: Option<String>,
     pub seconds: f64,

@@ -20,13 +20,14 @@ use std::sync::mpsc::{channel, Sender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use arrow::record_batch::RecordBatch;
 use cache::{Cache, CacheError, Digest, Entry};
 
 use crate::artifact;
 use crate::event::{Event, Status, SummaryStage};
 use crate::fresh::{key_document, ref_name};
 use crate::plan::Plan;
-use crate::stage::{Context, ProgressSink, ResumeStore};
+use crate::stage::{Artifact, Context, ProgressSink, ResumeStore};
 
 /// How to run.
 #[derive(Clone, Debug, Default)]
@@ -134,7 +135,7 @@ pub fn run(
     let mut fatal: Option<CacheError> = None;
     let mut consumers: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); plan.stages.len()];
     for (i, s) in plan.stages.iter().enumerate() {
-        for src in s.inputs.values() {
+        for src in s.inputs.values().flat_map(|input| input.sources()) {
             consumers[src.stage].insert(i);
         }
     }
@@ -238,49 +239,60 @@ pub fn run(
         // Write `outputs:`; a corrupt object sends its stage back to be recomputed.
         let mut again = false;
         output_errors.clear();
-        for out in &plan.outputs {
-            let Slot::Done { outputs, .. } = &slots[out.stage] else { continue };
-            let Some(digest) = outputs.get(&out.port).copied() else { continue };
-            let name = plan.stages[out.stage].name.clone();
-            match cache.get_object(&digest) {
-                Ok(bytes) => match write_output(&bytes, &out.ty, &out.path) {
-                    Ok(()) => emit(&Event::Output {
+        'outputs: for out in &plan.outputs {
+            let name = match out.gather {
+                true => format!("{}[*]", plan.stages[out.from[0]].instance_of),
+                false => plan.stages[out.from[0]].name.clone(),
+            };
+            let mut members = Vec::with_capacity(out.from.len());
+            for &stage in &out.from {
+                let Slot::Done { outputs, .. } = &slots[stage] else { continue 'outputs };
+                let Some(digest) = outputs.get(&out.port).copied() else { continue 'outputs };
+                match cache.get_object(&digest) {
+                    Ok(bytes) => members.push((stage, bytes)),
+                    Err(CacheError::Corrupt { digest, path })
+                        if recomputed[stage] < MAX_RECOMPUTE =>
+                    {
+                        emit(&Event::Corrupt {
+                            stage: plan.stages[stage].name.clone(),
+                            digest: digest.to_string(),
+                            path: path.display().to_string(),
+                        });
+                        recomputed[stage] += 1;
+                        forced.insert(stage);
+                        slots[stage] = Slot::Waiting;
+                        ready.push_back(stage);
+                        again = true;
+                        break 'outputs;
+                    }
+                    Err(e) => return Err(e.into()),
+                }
+            }
+            let written = if out.gather {
+                gathered_output(plan, &members, out)
+                    .and_then(|bytes| write_output(&bytes, &out.ty, &out.path))
+            } else {
+                write_output(&members[0].1, &out.ty, &out.path)
+            };
+            match written {
+                Ok(()) => emit(&Event::Output {
+                    stage: name,
+                    port: out.port.clone(),
+                    path: out.path.display().to_string(),
+                }),
+                Err(error) => {
+                    output_errors.push(format!(
+                        "output `{name}.{}` → `{}`: {error}",
+                        out.port,
+                        out.path.display()
+                    ));
+                    emit(&Event::OutputFailed {
                         stage: name,
                         port: out.port.clone(),
                         path: out.path.display().to_string(),
-                    }),
-                    Err(error) => {
-                        output_errors.push(format!(
-                            "output `{name}.{}` → `{}`: {error}",
-                            out.port,
-                            out.path.display()
-                        ));
-                        emit(&Event::OutputFailed {
-                            stage: name,
-                            port: out.port.clone(),
-                            path: out.path.display().to_string(),
-                            error,
-                        });
-                    }
-                },
-                Err(CacheError::Corrupt { digest, path })
-                    if recomputed[out.stage] < MAX_RECOMPUTE =>
-                {
-                    emit(&Event::Corrupt {
-                        stage: name,
-                        digest: digest.to_string(),
-                        path: path.display().to_string(),
+                        error,
                     });
-                    recomputed[out.stage] += 1;
-                    forced.insert(out.stage);
-                    slots[out.stage] = Slot::Waiting;
-                    ready.push_back(out.stage);
-                    again = true;
                 }
-                Err(e) => return Err(e.into()),
-            }
-            if again {
-                break;
             }
         }
         if !again {
@@ -306,6 +318,8 @@ pub fn run(
             SummaryStage {
                 name: s.name.clone(),
                 kind: s.kind.kind().to_string(),
+                instance_of: (!s.axes.is_empty()).then(|| s.instance_of.clone()),
+                axes: s.axis_values.clone(),
                 status,
                 key,
                 seconds,
@@ -348,13 +362,12 @@ fn skip_dependents(
     }
 }
 
-/// Input port → digest, from the producers' finished slots.
+/// Input name (as in the key document) → digest, from the producers' finished slots.
 fn input_digests(plan: &Plan<'_>, slots: &[Slot], stage: usize) -> BTreeMap<String, Digest> {
-    plan.stages[stage]
-        .inputs
-        .iter()
-        .filter_map(|(port, src)| match &slots[src.stage] {
-            Slot::Done { outputs, .. } => outputs.get(&src.port).map(|d| (port.clone(), *d)),
+    plan.input_slots(stage)
+        .into_iter()
+        .filter_map(|slot| match &slots[slot.source.stage] {
+            Slot::Done { outputs, .. } => outputs.get(&slot.source.port).map(|d| (slot.key, *d)),
             _ => None,
         })
         .collect()
@@ -430,8 +443,11 @@ fn run_one(
         };
 
         let mut artifacts = BTreeMap::new();
-        for (port, src) in &stage.inputs {
-            let Some(digest) = inputs.get(port).copied() else {
+        let mut gathered: BTreeMap<&str, Vec<(&BTreeMap<String, serde_json::Value>, RecordBatch)>> =
+            BTreeMap::new();
+        for slot in plan.input_slots(i) {
+            let (port, src) = (slot.port, slot.source);
+            let Some(digest) = inputs.get(&slot.key).copied() else {
                 return Ok(failed(vec![format!(
                     "input `{port}` has no digest: this is a bug in pipeline"
                 )]));
@@ -453,12 +469,28 @@ fn run_one(
                     "input `{port}` has no type: this is a bug in pipeline"
                 )]));
             };
-            match artifact::decode(bytes, &ty) {
-                Ok(a) => {
-                    artifacts.insert(port.clone(), Arc::new(a));
+            match (artifact::decode(bytes, &ty), slot.tags) {
+                (Ok(Artifact::Table(t)), Some(tags)) => {
+                    gathered.entry(port).or_default().push((tags, t));
+                }
+                (Ok(a), _) => {
+                    artifacts.insert(port.to_string(), Arc::new(a));
+                }
+                (Err(e), _) => {
+                    let mut chain = vec![format!("input `{port}` (object {digest})")];
+                    chain.extend(error_chain(&e));
+                    return Ok(failed(chain));
+                }
+            }
+        }
+        for (port, members) in gathered {
+            let members: Vec<_> = members.iter().map(|(t, b)| (*t, b)).collect();
+            match artifact::gather_tables(&members) {
+                Ok(t) => {
+                    artifacts.insert(port.to_string(), Arc::new(Artifact::Table(t)));
                 }
                 Err(e) => {
-                    let mut chain = vec![format!("input `{port}` (object {digest})")];
+                    let mut chain = vec![format!("gathered input `{port}`")];
                     chain.extend(error_chain(&e));
                     return Ok(failed(chain));
                 }
@@ -554,6 +586,23 @@ impl ResumeStore for CacheResume {
     fn save(&self, state: &[u8]) -> Result<(), String> {
         self.cache.put_partial(&self.key, state).map_err(|e| e.to_string())
     }
+}
+
+/// The Parquet bytes of a gathered `outputs:` entry: every member's table with its axis columns.
+fn gathered_output(
+    plan: &Plan<'_>,
+    members: &[(usize, Vec<u8>)],
+    out: &crate::plan::PlannedOutput,
+) -> Result<Vec<u8>, String> {
+    let mut tables = Vec::with_capacity(members.len());
+    for (stage, bytes) in members {
+        let (batch, _) =
+            artifact::parquet_to_table(bytes.clone()).map_err(|e| error_chain(&e).join(": "))?;
+        tables.push((&plan.stages[*stage].axis_values, batch));
+    }
+    let refs: Vec<_> = tables.iter().map(|(t, b)| (*t, b)).collect();
+    let table = artifact::gather_tables(&refs).map_err(|e| error_chain(&e).join(": "))?;
+    artifact::table_to_parquet(&table, &out.ty).map_err(|e| error_chain(&e).join(": "))
 }
 
 /// Write `bytes` (an artifact of type `ty`) to `path` atomically: CSV when a table goes to a

@@ -16,7 +16,7 @@ use cache::{Cache, CacheError, Digest};
 use serde_json::Value;
 
 use crate::key::{KeyDocument, KEY_FORMAT};
-use crate::plan::{Plan, PlannedStage};
+use crate::plan::{show_input_name, Plan, PlannedStage};
 
 /// Why a stage will run.
 #[derive(Clone, Debug, PartialEq)]
@@ -92,11 +92,11 @@ impl fmt::Display for Reason {
             }
             Reason::Seed { old, new } => write!(f, "seed {old} → {new}"),
             Reason::External => write!(f, "files read from outside the cache changed"),
-            Reason::InputChanged { port } => write!(f, "input {port} changed"),
-            Reason::InputAdded { port } => write!(f, "input {port} added"),
-            Reason::InputRemoved { port } => write!(f, "input {port} removed"),
+            Reason::InputChanged { port } => write!(f, "input {} changed", show_input_name(port)),
+            Reason::InputAdded { port } => write!(f, "input {} added", show_input_name(port)),
+            Reason::InputRemoved { port } => write!(f, "input {} removed", show_input_name(port)),
             Reason::Upstream { port, stage } => {
-                write!(f, "input {port} comes from {stage}, which will re-run")
+                write!(f, "input {} comes from {stage}, which will re-run", show_input_name(port))
             }
         }
     }
@@ -198,14 +198,15 @@ pub fn assess(
     for (i, stage) in plan.stages.iter().enumerate() {
         let mut inputs = BTreeMap::new();
         let mut upstream = BTreeMap::new();
-        for (port, src) in &stage.inputs {
+        for slot in plan.input_slots(i) {
+            let src = slot.source;
             match states[src.stage].outputs.as_ref().and_then(|o| o.get(&src.port)) {
                 Some(d) => {
-                    inputs.insert(port.clone(), d.to_string());
+                    inputs.insert(slot.key, d.to_string());
                 }
                 None => {
-                    inputs.insert(port.clone(), String::new());
-                    upstream.insert(port.clone(), plan.stages[src.stage].name.clone());
+                    inputs.insert(slot.key.clone(), String::new());
+                    upstream.insert(slot.key, plan.stages[src.stage].name.clone());
                 }
             }
         }

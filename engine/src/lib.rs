@@ -3,7 +3,7 @@
 //! It knows no concrete stage kind: kinds come in through a [`stage::Registry`].
 //!
 //! The steps have their own modules and types: [`load`] (text → [`spec`] types and the
-//! [`locate`] positions), [`plan`] (validation → [`Plan`]), [`key`] (key documents),
+//! [`locate`] positions), [`plan`] (validation and [`matrix`] expansion → [`Plan`]), [`key`] (key documents),
 //! [`fresh`] (what is stale and why), [`exec`] (the coordinator and its [`event`]s), and
 //! [`artifact`] (tables ⇄ Parquet bytes).
 
@@ -15,6 +15,7 @@ pub mod fresh;
 pub mod key;
 pub mod load;
 pub mod locate;
+pub mod matrix;
 pub mod overrides;
 pub mod plan;
 pub mod spec;
@@ -27,7 +28,7 @@ pub use fresh::{assess, Reason, StageState};
 pub use key::{KeyDocument, KEY_FORMAT};
 pub use load::{load_file, load_str, Document};
 pub use overrides::Override;
-pub use plan::{plan, Plan, PlannedStage};
+pub use plan::{plan, Input, Plan, PlannedStage, Source};
 pub use stage::{
     Artifact, ArtifactType, Context, Form, NoProgress, Outputs, ParamError, Port, ProgressSink,
     Registry, ResumeStore, Stage, StageError, StageKind,

@@ -1,7 +1,9 @@
 //! Command-line parameter overrides: `--set stage.param=value` for `run`, `status`, `check`
 //! and `--set param=value` for `exec`. Nested parameters use more dots
 //! (`pg.quality.kind=grasp`); the value is read as a YAML scalar or flow value, so `true`,
-//! `0.5` and `[union, difference]` work.
+//! `0.5` and `[union, difference]` work. The stage part may name instances of an expanded
+//! stage (`pg@seed=3.iterations=40`) and `STAGE.matrix.AXIS=[…]` replaces an axis; the planner
+//! resolves both, since only it knows the axes.
 
 use serde_json::Value;
 
@@ -42,7 +44,15 @@ impl Override {
     }
 
     fn parse_assignment(raw: &str) -> Result<(Vec<String>, Value), Diagnostic> {
-        let Some((lhs, rhs)) = raw.split_once('=') else {
+        // An instance selector (`pg@seed=3.iterations=40`, `pg@lr=0.001.iterations=40`) holds
+        // `=` itself: the assignment is then the first `=` after the first `.` behind the `@`.
+        let split = match raw.find('@') {
+            Some(at) if raw[..at].find(['.', '=']).is_none() => raw[at..]
+                .find('.')
+                .and_then(|dot| raw[at + dot..].find('=').map(|eq| at + dot + eq)),
+            _ => raw.find('='),
+        };
+        let Some((lhs, rhs)) = split.map(|i| (&raw[..i], &raw[i + 1..])) else {
             return Err(Diagnostic::plain(
                 ORIGIN,
                 format!("`--set {raw}` has no `=`; write `--set name=value`"),
@@ -70,9 +80,19 @@ impl Override {
 
     /// Write the value into the `with` object `params`, creating nested mappings as needed.
     pub fn apply(&self, params: &mut serde_json::Map<String, Value>) -> Result<(), Diagnostic> {
+        self.apply_at(&self.path, params)
+    }
+
+    /// Like [`Override::apply`], at `path` (the parameter path once an instance selector such as
+    /// `pg@lr=0.001` has been told apart from it).
+    pub fn apply_at(
+        &self,
+        path: &[String],
+        params: &mut serde_json::Map<String, Value>,
+    ) -> Result<(), Diagnostic> {
         let mut here = params;
-        for (i, key) in self.path.iter().enumerate() {
-            if i + 1 == self.path.len() {
+        for (i, key) in path.iter().enumerate() {
+            if i + 1 == path.len() {
                 here.insert(key.clone(), self.value.clone());
                 return Ok(());
             }
@@ -85,7 +105,7 @@ impl Override {
                         format!(
                             "`--set {}`: `{}` is not a mapping",
                             self.raw,
-                            self.path[..=i].join(".")
+                            path[..=i].join(".")
                         ),
                     ))
                 }
@@ -115,6 +135,15 @@ mod tests {
         check("p.ops=[union, difference]", "p", &["ops"], json!(["union", "difference"]));
         check("pg.quality.kind=grasp", "pg", &["quality", "kind"], json!("grasp"));
         check("a.b={x: 1}", "a", &["b"], json!({"x": 1}));
+    }
+
+    #[test]
+    fn instance_selectors_keep_their_equals_signs() {
+        check("pg@seed=3.iterations=40", "pg@seed=3", &["iterations"], json!(40));
+        check("pg@a=1,b=x.title=a=b", "pg@a=1,b=x", &["title"], json!("a=b"));
+        // A label with a dot: split at dots here, joined again by the planner.
+        check("c@lr=0.25.rows=3", "c@lr=0", &["25", "rows"], json!(3));
+        check("pg.title=x@y=z", "pg", &["title"], json!("x@y=z"));
     }
 
     #[test]

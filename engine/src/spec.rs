@@ -34,4 +34,8 @@ pub struct StageSpec {
     /// Overrides the pipeline's seed for this stage.
     #[serde(default)]
     pub seed: Option<u64>,
+    /// Sweep axes: axis name → list of values (checked by [`crate::matrix`]); the stage
+    /// expands into one instance per combination.
+    #[serde(default)]
+    pub matrix: Option<serde_json::Value>,
 }

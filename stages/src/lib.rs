@@ -2,9 +2,11 @@
 //! lives in the crates beside this one (`geometry`, `grasp`, `gan`).
 
 pub mod artifacts;
+pub mod compare;
 pub mod components;
 pub mod csg_prior;
 pub mod ferrari_canny;
+pub mod figure;
 pub mod fonts;
 pub mod grasp_quality;
 pub mod histogram;
@@ -27,6 +29,7 @@ pub fn registry() -> Registry {
     let mut r = Registry::default();
     r.register::<ferrari_canny::FerrariCanny>();
     r.register::<grasp_quality::GraspQuality>();
+    r.register::<compare::Compare>();
     r.register::<components::Components>();
     r.register::<csg_prior::CsgPrior>();
     r.register::<histogram::Histogram>();

@@ -5,6 +5,7 @@ mod bad;
 mod cli;
 mod crash;
 mod freshness;
+mod matrix;
 mod parallel;
 mod pipelines;
 mod resume;

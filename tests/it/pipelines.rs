@@ -18,7 +18,7 @@ fn every_shipped_pipeline_checks() {
     files.sort();
     let names: Vec<String> =
         files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["components.yaml", "grasp.yaml", "quick.yaml"]);
+    assert_eq!(names, ["components.yaml", "grasp.yaml", "quick-seeds.yaml", "quick.yaml"]);
     // The pipelines of recorded experiments that are not a shipped file with `--set`.
     let recorded: Vec<_> = std::fs::read_dir(root.join("docs/results"))
         .unwrap()
@@ -131,4 +131,39 @@ fn tiny_components_pipeline_runs_end_to_end_on_mesh_files() {
         p.file(&format!("kit/box{i}.obj"), &obj);
     }
     run_tiny(&p, "components.yaml", &tiny_settings(&["meshes.path=kit"]), "results/components");
+}
+
+#[test]
+fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let p = Project::new();
+    let file = "quick-seeds.yaml";
+    p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
+    let sets = tiny_settings(&[
+        "prior.count=8",
+        "pg.quality.grasp.grasps=2",
+        "pg.quality.grasp.samples=3",
+        "quality_pg.grasps=2",
+        "quality_pg.samples=3",
+        "quality_plain.grasps=2",
+        "quality_plain.samples=3",
+        "effect.bootstrap=200",
+    ]);
+    let mut args: Vec<&str> = vec!["run", file, "--json"];
+    args.extend(sets.iter().map(String::as_str));
+    let first = p.run(&args).ok();
+    // prior, then 3 instances of each of the 9 stages of a chain, then the comparison (a tiny
+    // GAN can give two instances identical samples, whose downstream keys then coincide).
+    assert_eq!(first.statuses().len(), 1 + 3 * 9 + 1, "{}", first.stdout);
+    assert!(first.with_status("ran").len() > 20, "{}", first.stdout);
+    assert!(first.statuses().values().all(|s| s == "ran" || s == "cached"));
+    assert!(p.run(&args).ok().with_status("ran").is_empty());
+    let table = read_table(&p.join("results/quick-seeds/compare.parquet"));
+    assert_eq!(table.num_rows(), 4, "3 replicates and the pooled row");
+    let png = std::fs::read(p.join("results/quick-seeds/forest.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let scores = read_table(&p.join("results/quick-seeds/scores_pg.parquet"));
+    assert_eq!(scores.num_rows(), 9);
+    assert!(scores.column_by_name("seed").is_some());
+    assert!(p.join("results/quick-seeds/log_pg_3.parquet").exists());
 }

@@ -22,6 +22,8 @@ pub const GRASPS: ArtifactType = table("grasps");
 pub const LOG: ArtifactType = table("log");
 pub const BINS: ArtifactType = table("bins");
 pub const SUMMARY: ArtifactType = table("summary");
+/// What `compare` writes: one row per replicate and one pooled row per group.
+pub const COMPARISON: ArtifactType = table("comparison");
 pub const CHECKPOINT: ArtifactType =
     ArtifactType { name: "checkpoint", form: Form::File { extension: "safetensors" }, version: 1 };
 pub const FIGURE: ArtifactType =

@@ -6,6 +6,7 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use super::{HistogramParams, SeriesHistogram};
+use crate::figure::{encode_png, format_tick, format_value};
 use crate::series::{Bins, Series};
 use engine::StageError;
 
@@ -96,18 +97,7 @@ impl Figure {
             self.draw(&root).map_err(|e| drawing_failed("PNG", e))?;
             root.present().map_err(|e| drawing_failed("PNG", e))?;
         }
-        let mut out = Vec::new();
-        let mut encoder = png::Encoder::new(&mut out, w, h);
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        encoder.set_compression(png::Compression::Default);
-        encoder.set_filter(png::FilterType::Paeth);
-        let encoded = encoder.write_header().and_then(|mut writer| {
-            writer.write_image_data(&rgb)?;
-            writer.finish()
-        });
-        encoded.map_err(|e| StageError::failed(format!("encoding the PNG: {e}")))?;
-        Ok(out)
+        encode_png(&rgb, w, h)
     }
 
     /// The figure as an SVG document.
@@ -238,43 +228,4 @@ fn drawing_failed<E: std::error::Error + Send + Sync>(
     error: DrawingAreaErrorKind<E>,
 ) -> StageError {
     StageError::failed(format!("drawing the {what} figure: {error}"))
-}
-
-/// A value for a legend: four significant digits, scientific notation when very small or large.
-pub(super) fn format_value(v: f64) -> String {
-    if v == 0.0 || !v.is_finite() {
-        return format!("{v}");
-    }
-    let magnitude = v.abs().log10().floor();
-    if !(-4.0..5.0).contains(&magnitude) {
-        let s = format!("{v:.3e}");
-        let (mantissa, exponent) = s.split_once('e').unwrap_or((&s, "0"));
-        return format!("{}e{exponent}", trim_zeros(mantissa));
-    }
-    let decimals = (3.0 - magnitude).max(0.0) as usize;
-    trim_zeros(&format!("{v:.decimals$}")).to_string()
-}
-
-/// A tick label on an axis spanning `span`: as many decimals as the tick spacing needs,
-/// scientific notation for very fine ticks.
-pub(super) fn format_tick(v: f64, span: f64) -> String {
-    let step = span / 10.0;
-    let decimals = (-step.log10().floor()).max(0.0) as usize;
-    if v == 0.0 {
-        return "0".to_string();
-    }
-    if decimals > 5 {
-        let s = format!("{v:.2e}");
-        let (mantissa, exponent) = s.split_once('e').unwrap_or((&s, "0"));
-        return format!("{}e{exponent}", trim_zeros(mantissa));
-    }
-    format!("{v:.decimals$}")
-}
-
-fn trim_zeros(s: &str) -> &str {
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.')
-    } else {
-        s
-    }
 }

@@ -252,7 +252,7 @@ fn parameters_have_defaults_and_are_validated() {
 
 #[test]
 fn numbers_are_formatted_for_people() {
-    use super::draw::{format_tick, format_value};
+    use crate::figure::{format_tick, format_value};
     assert_eq!(format_value(0.000886), "0.000886");
     assert_eq!(format_value(0.0000886), "8.86e-5");
     assert_eq!(format_value(5.13), "5.13");
