@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context as _, Result};
-use cache::Cache;
+use std::sync::Arc;
+
+use cache::{Cache, Store};
 use engine::diag::{did_you_mean, suggest};
 use engine::{Event, Override, Plan, Registry, RunOptions};
 use serde_json::json;
@@ -93,6 +95,11 @@ fn existing_cache(args: &CacheArgs) -> Result<Option<Cache>> {
     ))
 }
 
+/// The cache as the engine sees it.
+fn store_of(cache: Option<&Cache>) -> Option<&dyn Store> {
+    cache.map(|c| c as &dyn Store)
+}
+
 /// The instances that `--only`/`--force` selectors name (a stage name selects every instance).
 fn stage_set(plan: &Plan<'_>, names: &[String], flag: &str) -> Result<BTreeSet<usize>> {
     let mut out = BTreeSet::new();
@@ -125,8 +132,8 @@ fn run(
     }
     if dry_run {
         let cache = existing_cache(cache_args)?;
-        let states =
-            engine::assess(&plan, cache.as_ref(), &force).context("cannot read the cache")?;
+        let states = engine::assess(&plan, store_of(cache.as_ref()), &force)
+            .context("cannot read the cache")?;
         let selected = match &only {
             Some(o) => plan.with_ancestors(o),
             None => (0..plan.stages.len()).collect(),
@@ -137,10 +144,11 @@ fn run(
     let dir = cache_dir(cache_args);
     let cache =
         Cache::open(&dir).with_context(|| format!("cannot open the cache `{}`", dir.display()))?;
+    let store: Arc<dyn Store> = Arc::new(cache);
     let options = RunOptions { jobs: jobs.unwrap_or(0), force, only, save_every: Some(save_every) };
     let mut out = Stdout::default();
     let mut progress = Progress::new(quiet);
-    let report = engine::run(&plan, &cache, &options, &mut |e: &Event| {
+    let report = engine::run(&plan, &store, &options, &mut |e: &Event| {
         progress.event(e);
         if json {
             out.json(e);
@@ -166,7 +174,7 @@ fn print_status(
     let mut out = Stdout::default();
     // Whether an interrupted run of the stage's current key saved a state to resume from.
     let resumable = |s: &engine::StageState| {
-        !s.fresh && s.key.zip(cache).is_some_and(|(key, cache)| cache.partial_path(&key).is_file())
+        !s.fresh && s.key.zip(cache).is_some_and(|(key, cache)| cache.has_partial(&key))
     };
     let rows: Vec<(usize, &engine::StageState)> =
         states.iter().enumerate().filter(|(i, _)| selected.is_none_or(|s| s.contains(i))).collect();
@@ -214,8 +222,8 @@ fn status(
 ) -> Result<u8> {
     let plan = load(registry, file, set)?;
     let cache = existing_cache(cache_args)?;
-    let states =
-        engine::assess(&plan, cache.as_ref(), &BTreeSet::new()).context("cannot read the cache")?;
+    let states = engine::assess(&plan, store_of(cache.as_ref()), &BTreeSet::new())
+        .context("cannot read the cache")?;
     print_status(&plan, &states, cache.as_ref(), None, json);
     Ok(exit::OK)
 }
@@ -403,8 +411,8 @@ fn export(
         .into());
     }
     let cache = existing_cache(cache_args)?;
-    let states =
-        engine::assess(&plan, cache.as_ref(), &BTreeSet::new()).context("cannot read the cache")?;
+    let states = engine::assess(&plan, store_of(cache.as_ref()), &BTreeSet::new())
+        .context("cannot read the cache")?;
     let Some(cache) = cache else {
         return Err(Usage(format!("stage `{stage}` has no cached result for its current parameters and inputs; run the pipeline first")).into());
     };
@@ -506,7 +514,7 @@ fn gc(registry: &Registry, files: &[PathBuf], dry_run: bool, cache_args: &CacheA
     };
     let mut keep = BTreeSet::new();
     for plan in &plans {
-        let states = engine::assess(plan, Some(&cache), &BTreeSet::new())
+        let states = engine::assess(plan, Some(&cache as &dyn Store), &BTreeSet::new())
             .context("cannot read the cache")?;
         for (i, s) in states.iter().enumerate() {
             // A stale stage's key keeps what an interrupted run of it saved to resume from.

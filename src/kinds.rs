@@ -6,8 +6,12 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context as _, Result};
+use cache::{Cache, Store};
 use engine::diag::{did_you_mean, suggest};
-use engine::{artifact, Artifact, Context, Form, NoProgress, Override, Port, Registry, Stage};
+use engine::exec::{JobEnv, JobInput};
+use engine::{
+    Form, Job, JobOutcome, KeyDocument, NoProgress, Override, Port, Registry, Stage, KEY_FORMAT,
+};
 use serde_json::{json, Value};
 
 use crate::output::Stdout;
@@ -214,30 +218,41 @@ pub fn exec(
     let params = stage.resolve(&Value::Object(raw)).map_err(|e| {
         Usage(format!("stage kind `{kind}`: {}", engine::load::improve_message(&e.to_string())))
     })?;
-    let mut artifacts = BTreeMap::new();
+    // The inputs go into a throwaway store, so that the kind runs as one job, exactly as in a
+    // pipeline (panics caught, outputs checked against the declared ports).
+    let scratch = tempfile::Builder::new()
+        .prefix("pipeline-exec-")
+        .tempdir()
+        .context("cannot create a scratch directory")?;
+    let cache =
+        Cache::open(&scratch.path().join("cache")).context("cannot create the scratch cache")?;
+    let store: Arc<dyn Store> = Arc::new(cache);
+    let mut files = BTreeMap::new();
+    let mut job_inputs = Vec::new();
     for spec in inputs {
         let Some((port, file)) = spec.split_once('=') else {
             return Err(Usage(format!("`--input {spec}` must be written `PORT=FILE`")).into());
         };
-        let Some(p) = engine::plan::input_port(stage, port) else {
+        if engine::plan::input_port(stage, port).is_none() {
             let names: Vec<&str> = stage.inputs().iter().map(|p| p.name).collect();
             return Err(Usage(format!(
                 "stage kind `{kind}` has no input port `{port}`{}",
                 did_you_mean(suggest(port, names))
             ))
             .into());
-        };
+        }
         let bytes = std::fs::read(file).map_err(|e| Usage(format!("cannot read `{file}`: {e}")))?;
-        let a = artifact::decode(bytes, &p.ty).map_err(|e| {
-            Usage(format!(
-                "input `{port}` (`{file}`): {}",
-                engine::exec::error_chain(&e).join(": ")
-            ))
-        })?;
-        artifacts.insert(port.to_string(), Arc::new(a));
+        let digest = store.put_object(&bytes).context("cannot store the input")?;
+        files.insert(port.to_string(), file.to_string());
+        job_inputs.push(JobInput {
+            name: port.to_string(),
+            port: port.to_string(),
+            digest,
+            tags: None,
+        });
     }
     for p in stage.inputs() {
-        if !p.optional && !p.variadic && !artifacts.contains_key(p.name) {
+        if !p.optional && !p.variadic && !files.contains_key(p.name) {
             return Err(Usage(format!(
                 "stage kind `{kind}` needs `--input {}=FILE` ({})",
                 p.name, p.ty.name
@@ -245,41 +260,43 @@ pub fn exec(
             .into());
         }
     }
-    let scratch = tempfile::Builder::new()
-        .prefix("pipeline-exec-")
-        .tempdir()
-        .context("cannot create a scratch directory")?;
-    let ctx = Context::new(artifacts, seed, Arc::new(NoProgress), scratch.path().to_path_buf());
-    let outputs = match stage.run(&params, &ctx) {
-        Ok(o) => o,
-        Err(e) => {
-            eprintln!(
-                "error: stage kind `{kind}` failed: {}",
-                engine::exec::error_chain(&e).join(": ")
-            );
+    let key_document = KeyDocument {
+        format: KEY_FORMAT,
+        kind: kind.to_string(),
+        kind_version: stage.version(),
+        params: params.clone(),
+        inputs: job_inputs.iter().map(|i| (i.name.clone(), i.digest.to_string())).collect(),
+        seed,
+        external: stage.fingerprint(&params).ok().flatten(),
+    };
+    let job = Job { key_document, params, inputs: job_inputs, force: true, save_every: None };
+    let env = JobEnv { progress: Arc::new(NoProgress), on_start: &|| {} };
+    let outputs = match engine::execute(&job, stage, &store, &env) {
+        JobOutcome::Done { outputs, .. } => outputs,
+        JobOutcome::Undecodable { port, chain, .. } => {
+            let file = files.get(&port).map(String::as_str).unwrap_or("?");
+            let chain: Vec<String> = chain.into_iter().skip(1).collect();
+            return Err(Usage(format!("input `{port}` (`{file}`): {}", chain.join(": "))).into());
+        }
+        JobOutcome::Failed { chain, .. } => {
+            eprintln!("error: stage kind `{kind}` failed: {}", chain.join(": "));
             return Ok(exit::STAGE_FAILED);
         }
+        JobOutcome::BadInput { input, digest, .. } => {
+            anyhow::bail!("input `{input}` ({digest}) vanished from the scratch cache")
+        }
+        JobOutcome::Fatal(e) => return Err(e).context("the scratch cache failed"),
     };
     std::fs::create_dir_all(out_dir)
         .with_context(|| format!("cannot create `{}`", out_dir.display()))?;
     let mut out = Stdout::default();
     for port in stage.outputs() {
-        let Some(a) = outputs.get(port.name) else { continue };
+        let Some(digest) = outputs.get(port.name) else { continue };
         let path: PathBuf = match port.ty.form {
             Form::Table => out_dir.join(format!("{}.parquet", port.name)),
             Form::File { extension } => out_dir.join(format!("{}.{extension}", port.name)),
         };
-        let bytes = match (a, artifact::encode(a, &port.ty)) {
-            (_, Ok(b)) => b,
-            (Artifact::Table(_) | Artifact::File(_), Err(e)) => {
-                eprintln!(
-                    "error: output `{}`: {}",
-                    port.name,
-                    engine::exec::error_chain(&e).join(": ")
-                );
-                return Ok(exit::STAGE_FAILED);
-            }
-        };
+        let bytes = store.get_object(digest).context("cannot read an output")?;
         engine::exec::write_atomic(&path, &bytes)
             .with_context(|| format!("cannot write `{}`", path.display()))?;
         out.line(&path.display().to_string());

@@ -57,7 +57,7 @@ fn main() {
     let cache = Cache::open(&work.path().join("cache")).expect("open cache");
     let put_s = best_seconds(|| {
         // Remove the object first, so that every repeat really writes it.
-        let _ = std::fs::remove_file(cache.object_path(&digest));
+        let _ = std::fs::remove_file(object_path(&cache, &digest));
         assert_eq!(cache.put_object(&data).expect("put_object"), digest);
     });
     let get_s = best_seconds(|| {
@@ -66,7 +66,7 @@ fn main() {
     });
 
     // Python's md5 on the same bytes, read into memory first and timed around hashing alone.
-    let object = cache.object_path(&digest);
+    let object = object_path(&cache, &digest);
     drop(data);
     let script = format!(
         "import hashlib, time\n\
@@ -112,4 +112,10 @@ fn main() {
         },
     });
     println!("{}", serde_json::to_string_pretty(&report).expect("json"));
+}
+
+/// Where the cache's documented layout keeps an object: `objects/ab/cdef…`.
+fn object_path(cache: &Cache, d: &cache::Digest) -> std::path::PathBuf {
+    let hex = d.to_hex();
+    cache.root().join("objects").join(&hex[..2]).join(&hex[2..])
 }

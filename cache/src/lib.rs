@@ -42,6 +42,8 @@
 //! - An entry is written after every object it names.
 //! - Writers of a key's objects and of its partial state hold the key's lock; `gc` excludes
 //!   them all.
+//! - No caller outside this crate builds a path into the folder: the engine goes through
+//!   [`Store`], which a remote object store implements too.
 //! - A partial state is only a shortcut: the engine removes it when the key's entry is written,
 //!   and a damaged one reads as absent (the run then starts over).
 
@@ -52,6 +54,7 @@ mod error;
 mod lock;
 mod maintain;
 mod refs;
+mod store;
 
 use std::fs::{self, File};
 use std::io::Read;
@@ -63,6 +66,7 @@ pub use entry::Entry;
 pub use error::CacheError;
 pub use lock::KeyLock;
 pub use maintain::{GcReport, VerifyReport};
+pub use store::{Lease, Store};
 
 /// The newest layout version this build reads and writes.
 pub const LAYOUT_VERSION: u32 = 1;
@@ -151,13 +155,13 @@ impl Cache {
     }
 
     /// Where an object is stored: `objects/ab/cdef…`.
-    pub fn object_path(&self, d: &Digest) -> PathBuf {
+    pub(crate) fn object_path(&self, d: &Digest) -> PathBuf {
         let hex = d.to_hex();
         self.root.join("objects").join(&hex[..2]).join(&hex[2..])
     }
 
     /// Where an entry is stored: `entries/ab/cdef….json`.
-    pub fn entry_path(&self, key: &Digest) -> PathBuf {
+    pub(crate) fn entry_path(&self, key: &Digest) -> PathBuf {
         let hex = key.to_hex();
         self.root.join("entries").join(&hex[..2]).join(format!("{}.json", &hex[2..]))
     }
@@ -202,7 +206,7 @@ impl Cache {
     }
 
     /// Where the partial state of `key` is stored: `partial/<key>.state`.
-    pub fn partial_path(&self, key: &Digest) -> PathBuf {
+    pub(crate) fn partial_path(&self, key: &Digest) -> PathBuf {
         self.root.join("partial").join(format!("{key}.state"))
     }
 
@@ -243,6 +247,12 @@ impl Cache {
         atomic::write_atomic(&self.tmp_dir(), &self.partial_path(key), &bytes)
     }
 
+    /// Whether an unfinished run of `key` left a partial state (its content is checked only
+    /// when read).
+    pub fn has_partial(&self, key: &Digest) -> bool {
+        self.partial_path(key).is_file()
+    }
+
     /// Removes the partial state of `key`, if there is one.
     pub fn remove_partial(&self, key: &Digest) -> Result<(), CacheError> {
         atomic::remove_file(&self.partial_path(key))
@@ -281,7 +291,7 @@ impl Cache {
     }
 
     /// Where a named ref is stored.
-    pub fn ref_path(&self, name: &str) -> PathBuf {
+    pub(crate) fn ref_path(&self, name: &str) -> PathBuf {
         self.root.join("refs").join(refs::escape(name))
     }
 

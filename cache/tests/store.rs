@@ -2,7 +2,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use cache::{digest_bytes, Cache, CacheError, Digest, Entry};
 
@@ -24,6 +24,22 @@ fn tmp_files(root: &Path) -> Vec<String> {
         .collect()
 }
 
+// Where the documented layout puts things (`objects/ab/cdef…`, `entries/ab/cdef….json`,
+// `partial/<key>.state`): the tests check the layout itself, so they spell it out.
+fn object_path(cache: &Cache, d: &Digest) -> PathBuf {
+    let hex = d.to_hex();
+    cache.root().join("objects").join(&hex[..2]).join(&hex[2..])
+}
+
+fn entry_path(cache: &Cache, key: &Digest) -> PathBuf {
+    let hex = key.to_hex();
+    cache.root().join("entries").join(&hex[..2]).join(format!("{}.json", &hex[2..]))
+}
+
+fn partial_path(cache: &Cache, key: &Digest) -> PathBuf {
+    cache.root().join("partial").join(format!("{key}.state"))
+}
+
 fn flip_byte(path: &Path, at: usize) {
     let mut bytes = fs::read(path).unwrap();
     bytes[at] ^= 0x40;
@@ -41,7 +57,7 @@ fn objects_round_trip_and_are_sharded() {
         assert!(cache.has_object(&d));
         assert_eq!(cache.get_object(&d).unwrap(), bytes);
         let hex = d.to_string();
-        let path = cache.object_path(&d);
+        let path = object_path(&cache, &d);
         assert_eq!(path, cache.root().join("objects").join(&hex[..2]).join(&hex[2..]));
         assert_eq!(fs::read(&path).unwrap(), bytes);
     }
@@ -75,7 +91,7 @@ fn missing_object_is_its_own_error() {
     match cache.get_object(&d) {
         Err(CacheError::MissingObject { digest, path }) => {
             assert_eq!(digest, d);
-            assert_eq!(path, cache.object_path(&d));
+            assert_eq!(path, object_path(&cache, &d));
         }
         other => panic!("expected MissingObject, got {other:?}"),
     }
@@ -86,7 +102,7 @@ fn corrupt_object_is_detected_removed_and_reported() {
     let dir = tempfile::tempdir().unwrap();
     let cache = Cache::open(dir.path()).unwrap();
     let d = cache.put_object(b"precious bytes").unwrap();
-    let path = cache.object_path(&d);
+    let path = object_path(&cache, &d);
     flip_byte(&path, 3);
     match cache.get_object(&d) {
         Err(CacheError::Corrupt { digest, path: p }) => {
@@ -106,10 +122,10 @@ fn corrupt_object_error_names_path() {
     let dir = tempfile::tempdir().unwrap();
     let cache = Cache::open(dir.path()).unwrap();
     let d = cache.put_object(b"abc").unwrap();
-    flip_byte(&cache.object_path(&d), 0);
+    flip_byte(&object_path(&cache, &d), 0);
     let message = cache.get_object(&d).unwrap_err().to_string();
     assert!(message.contains(&d.to_string()), "{message}");
-    assert!(message.contains(&cache.object_path(&d).display().to_string()), "{message}");
+    assert!(message.contains(&object_path(&cache, &d).display().to_string()), "{message}");
 }
 
 #[test]
@@ -127,9 +143,9 @@ fn verify_reports_corrupt_missing_unparsable_and_stray() {
     assert!(clean.is_clean(), "{clean:?}");
     assert_eq!((clean.objects, clean.entries, clean.bytes), (3, 3, 2_000_002));
 
-    flip_byte(&cache.object_path(&b), 1_999_999);
-    fs::remove_file(cache.object_path(&c)).unwrap();
-    let k3_path = cache.entry_path(&k3);
+    flip_byte(&object_path(&cache, &b), 1_999_999);
+    fs::remove_file(object_path(&cache, &c)).unwrap();
+    let k3_path = entry_path(&cache, &k3);
     let text = fs::read(&k3_path).unwrap();
     fs::write(&k3_path, &text[..text.len() / 2]).unwrap();
     fs::write(cache.root().join("objects").join("zz"), b"?").unwrap();
@@ -177,7 +193,7 @@ fn entries_round_trip_and_come_after_objects() {
     assert!(cache.has_outputs(&e));
     // The stored JSON names digests in hex, readable by people and other tools.
     let json: serde_json::Value =
-        serde_json::from_slice(&fs::read(cache.entry_path(&key)).unwrap()).unwrap();
+        serde_json::from_slice(&fs::read(entry_path(&cache, &key)).unwrap()).unwrap();
     assert_eq!(json["outputs"]["out"], serde_json::Value::String(d.to_string()));
     // Replacing an entry keeps the latest.
     let mut later = e.clone();
@@ -203,7 +219,7 @@ fn garbage_entry_counts_as_absent() {
     let dir = tempfile::tempdir().unwrap();
     let cache = Cache::open(dir.path()).unwrap();
     let key = digest_bytes(b"k");
-    let path = cache.entry_path(&key);
+    let path = entry_path(&cache, &key);
     fs::create_dir_all(path.parent().unwrap()).unwrap();
     for junk in [&b""[..], b"{", b"\xff\xfe", b"{\"outputs\": 3}", b"null"] {
         fs::write(&path, junk).unwrap();
@@ -223,7 +239,6 @@ fn refs_round_trip_with_awkward_names() {
     }
     for (i, name) in names.iter().enumerate() {
         assert_eq!(cache.get_ref(name).unwrap(), Some(digest_bytes(&[i as u8])), "{name}");
-        assert_eq!(cache.ref_path(name).parent().unwrap(), cache.root().join("refs"));
     }
     cache.put_ref("grasp/pg", &digest_bytes(b"new")).unwrap();
     assert_eq!(cache.get_ref("grasp/pg").unwrap(), Some(digest_bytes(b"new")));
@@ -331,7 +346,7 @@ fn partial_states_round_trip_are_replaced_and_read_as_absent_when_damaged() {
         Some(&b"after 4 steps\nwith a newline"[..])
     );
     assert!(tmp_files(dir.path()).is_empty(), "{:?}", tmp_files(dir.path()));
-    let path = cache.partial_path(&key);
+    let path = partial_path(&cache, &key);
     assert!(path.starts_with(dir.path().join("partial")), "{}", path.display());
     flip_byte(&path, 70);
     assert_eq!(cache.get_partial(&key).unwrap(), None, "a damaged state reads as absent");
@@ -357,18 +372,18 @@ fn verify_counts_partial_states_and_reports_damaged_and_stray_ones() {
     assert!(clean.is_clean(), "{clean:?}");
     assert_eq!(clean.partials, 2);
 
-    flip_byte(&cache.partial_path(&k2), 90_000);
+    flip_byte(&partial_path(&cache, &k2), 90_000);
     let stray = cache.root().join("partial").join("notes.txt");
     fs::write(&stray, b"?").unwrap();
     let report = cache.verify().unwrap();
     assert!(!report.is_clean());
     assert_eq!(report.partials, 1);
-    assert_eq!(report.damaged_partials, vec![cache.partial_path(&k2)]);
+    assert_eq!(report.damaged_partials, vec![partial_path(&cache, &k2)]);
     assert_eq!(report.stray, vec![stray]);
     // verify leaves it; the next read of the key discards it.
-    assert!(cache.partial_path(&k2).exists());
+    assert!(partial_path(&cache, &k2).exists());
     assert_eq!(cache.get_partial(&k2).unwrap(), None);
-    assert!(!cache.partial_path(&k2).exists());
+    assert!(!partial_path(&cache, &k2).exists());
     assert_eq!(cache.get_partial(&k1).unwrap().as_deref(), Some(&b"after 3 steps"[..]));
 }
 
@@ -409,7 +424,7 @@ fn gc_keeps_what_kept_entries_need() {
     drop(cache.lock_key(&old).unwrap());
     let keep = BTreeSet::from([new]);
 
-    let old_entry_len = fs::metadata(cache.entry_path(&old)).unwrap().len();
+    let old_entry_len = fs::metadata(entry_path(&cache, &old)).unwrap().len();
     let dry = cache.gc(&keep, true).unwrap();
     assert!(dry.dry_run);
     assert_eq!(
@@ -489,4 +504,31 @@ fn concurrent_opens_of_a_fresh_cache_all_succeed() {
         assert_eq!(version.trim(), cache::LAYOUT_VERSION.to_string());
         assert!(tmp_files(&root).is_empty(), "{:?}", tmp_files(&root));
     }
+}
+
+#[test]
+fn the_folder_is_a_store_with_exclusive_leases() {
+    use cache::Store;
+    use std::sync::Arc;
+    let dir = tempfile::tempdir().unwrap();
+    let store: Arc<dyn Store> = Arc::new(Cache::open(dir.path()).unwrap());
+    let d = store.put_object(b"through the trait").unwrap();
+    assert!(store.has_object(&d).unwrap());
+    assert_eq!(store.get_object(&d).unwrap(), b"through the trait");
+    let key = digest_bytes(b"key");
+    store.put_entry(&key, &entry(&[("out", d)])).unwrap();
+    let e = store.get_entry(&key).unwrap().unwrap();
+    assert!(store.has_outputs(&e).unwrap());
+    assert!(!store.has_partial(&key).unwrap());
+    let lease = store.lease(&key).unwrap();
+    store.put_partial(&key, b"halfway").unwrap();
+    assert!(store.has_partial(&key).unwrap());
+    assert_eq!(store.get_partial(&key).unwrap().as_deref(), Some(&b"halfway"[..]));
+    // While the lease lives, nobody else gets the key.
+    let other = Cache::open(dir.path()).unwrap();
+    assert!(other.try_lock_key(&key).unwrap().is_none());
+    drop(lease);
+    assert!(other.try_lock_key(&key).unwrap().is_some());
+    store.remove_partial(&key).unwrap();
+    assert!(!store.has_partial(&key).unwrap());
 }

@@ -12,7 +12,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 
-use cache::{Cache, CacheError, Digest};
+use cache::{CacheError, Digest, Store};
 use serde_json::Value;
 
 use crate::key::{KeyDocument, KEY_FORMAT};
@@ -157,13 +157,20 @@ fn diff_values(path: &str, old: Option<&Value>, new: Option<&Value>, out: &mut V
     }
 }
 
-/// The key document of `stage` with the given input digests.
+/// The key document of `stage` with the given input digests. The kind's location parameters
+/// are left out (its fingerprint stands for what they name).
 pub fn key_document(stage: &PlannedStage<'_>, inputs: BTreeMap<String, String>) -> KeyDocument {
+    let mut params = stage.params.clone();
+    if let Value::Object(map) = &mut params {
+        for name in stage.kind.location_params() {
+            map.remove(*name);
+        }
+    }
     KeyDocument {
         format: KEY_FORMAT,
         kind: stage.kind.kind().to_string(),
         kind_version: stage.kind.version(),
-        params: stage.params.clone(),
+        params,
         inputs,
         seed: stage.seed,
         external: stage.external.clone(),
@@ -191,7 +198,7 @@ pub struct StageState {
 /// yet). `forced` stages count as stale.
 pub fn assess(
     plan: &Plan<'_>,
-    cache: Option<&Cache>,
+    cache: Option<&dyn Store>,
     forced: &BTreeSet<usize>,
 ) -> Result<Vec<StageState>, CacheError> {
     let mut states: Vec<StageState> = Vec::with_capacity(plan.stages.len());
@@ -215,7 +222,7 @@ pub fn assess(
         let mut outputs = None;
         if let (Some(key), Some(cache)) = (key, cache) {
             if let Some(entry) = cache.get_entry(&key)? {
-                if cache.has_outputs(&entry) {
+                if cache.has_outputs(&entry)? {
                     outputs = Some(entry.outputs);
                 }
             }

@@ -18,6 +18,7 @@
 //! | thread count (`--jobs`) | results never depend on it |
 //! | host name, user | caches may be shared between machines |
 //! | `outputs:` paths | where results are copied to does not change them |
+//! | a kind's [`LOCATION_PARAMS`](crate::StageKind::LOCATION_PARAMS) (`load_meshes`'s `path`) | where data lives is not what it is: the fingerprint (`external`) holds the files' relative names and content digests, so moved data or another machine's copy keeps the key |
 //!
 //! Training stages that run on a device record the device and dtype among their parameters,
 //! so those take part through `params`.

@@ -23,7 +23,7 @@ pub mod stage;
 
 pub use diag::{Diagnostic, Diagnostics};
 pub use event::{Event, Status, SummaryStage};
-pub use exec::{run, ExecError, RunOptions, RunReport};
+pub use exec::{execute, run, ExecError, Executor, Job, JobOutcome, RunOptions, RunReport};
 pub use fresh::{assess, Reason, StageState};
 pub use key::{KeyDocument, KEY_FORMAT};
 pub use load::{load_file, load_str, Document};

@@ -492,38 +492,20 @@ pub fn plan<'r>(
         return Err(Diagnostics(errors));
     }
 
-    // Order of the stages as written: Kahn's algorithm, taking ready stages in file order.
-    let position: BTreeMap<&str, usize> =
-        order.iter().enumerate().map(|(i, n)| (n.as_str(), i)).collect();
-    let mut indegree: Vec<usize> = vec![0; order.len()];
-    let mut consumers: Vec<Vec<usize>> = vec![Vec::new(); order.len()];
-    for (name, ins) in &inputs {
-        let deps: BTreeSet<usize> = ins.values().map(|l| position[l.from.as_str()]).collect();
-        indegree[position[name]] = deps.len();
-        for d in deps {
-            consumers[d].push(position[name]);
+    // Order of the stages: each after the stages it reads, otherwise in file order.
+    let topo = match stage_order(&order, &inputs) {
+        Ok(topo) => topo,
+        Err(cycle) => {
+            let names: Vec<&str> = cycle.iter().map(|&i| order[i].as_str()).collect();
+            let first = names[0];
+            return Err(doc
+                .at_key(
+                    &["stages", first, "inputs"],
+                    format!("cycle: {} → {first}", names.join(" → ")),
+                )
+                .into());
         }
-    }
-    let mut ready: BTreeSet<usize> = (0..order.len()).filter(|&i| indegree[i] == 0).collect();
-    let mut topo = Vec::with_capacity(order.len());
-    while let Some(i) = ready.pop_first() {
-        topo.push(i);
-        for &c in &consumers[i] {
-            indegree[c] -= 1;
-            if indegree[c] == 0 {
-                ready.insert(c);
-            }
-        }
-    }
-    if topo.len() < order.len() {
-        let stuck: BTreeSet<usize> = (0..order.len()).filter(|i| !topo.contains(i)).collect();
-        let cycle = find_cycle(&stuck, &consumers);
-        let names: Vec<&str> = cycle.iter().map(|&i| order[i].as_str()).collect();
-        let first = names[0];
-        return Err(doc
-            .at_key(&["stages", first, "inputs"], format!("cycle: {} → {first}", names.join(" → ")))
-            .into());
-    }
+    };
 
     // Expansion, stage by stage in order.
     let mut stages: Vec<PlannedStage<'r>> = Vec::new();
@@ -1116,16 +1098,58 @@ impl IfEmpty for String {
     }
 }
 
-/// One cycle among `stuck` (stages that Kahn's algorithm could not order), as a path of
-/// stage positions in dependency order.
-fn find_cycle(stuck: &BTreeSet<usize>, consumers: &[Vec<usize>]) -> Vec<usize> {
-    // Every stuck stage has a stuck dependency; walk consumer edges until a stage repeats.
-    let start = *stuck.iter().next().unwrap_or(&0);
+/// The stages (positions in file order) in an order where every stage comes after the stages
+/// it reads, and otherwise as early as the file has it: the depth-first post-order of the
+/// reading graph (petgraph's topological sort of the reversed graph, reversed), visiting
+/// stages and each stage's inputs in file order. A cycle comes back as its path of positions,
+/// starting at its stage first in the file.
+fn stage_order(
+    order: &[String],
+    inputs: &BTreeMap<&str, BTreeMap<String, Link>>,
+) -> Result<Vec<usize>, Vec<usize>> {
+    let position: BTreeMap<&str, usize> =
+        order.iter().enumerate().map(|(i, n)| (n.as_str(), i)).collect();
+    // Edges run from a consumer to what it reads. petgraph walks a node's edges newest first
+    // and explores the last one pushed first, so adding each stage's inputs in file order
+    // visits them in file order.
+    let mut graph: DiGraph<usize, ()> = DiGraph::new();
+    let nodes: Vec<NodeIndex> = (0..order.len()).map(|i| graph.add_node(i)).collect();
+    for (name, links) in inputs {
+        let deps: BTreeSet<usize> = links.values().map(|l| position[l.from.as_str()]).collect();
+        for d in deps {
+            graph.add_edge(nodes[position[name]], nodes[d], ());
+        }
+    }
+    match petgraph::algo::toposort(&graph, None) {
+        Ok(sorted) => Ok(sorted.into_iter().rev().map(|n| graph[n]).collect()),
+        Err(_) => {
+            // The strongly connected component first in the file is a cycle; walk it.
+            let mut components: Vec<Vec<usize>> = petgraph::algo::tarjan_scc(&graph)
+                .into_iter()
+                .filter(|c| c.len() > 1)
+                .map(|c| {
+                    let mut c: Vec<usize> = c.into_iter().map(|n| graph[n]).collect();
+                    c.sort_unstable();
+                    c
+                })
+                .collect();
+            components.sort();
+            let cycle = components.first().cloned().unwrap_or_default();
+            Err(walk_cycle(&cycle, &graph, &nodes))
+        }
+    }
+}
+
+/// A path through the stages of one cycle (sorted positions) in reading order, from its
+/// first stage: from each stage, on to the first stage of the cycle that reads it.
+fn walk_cycle(cycle: &[usize], graph: &DiGraph<usize, ()>, nodes: &[NodeIndex]) -> Vec<usize> {
+    let Some(&start) = cycle.first() else { return Vec::new() };
     let mut path = vec![start];
     let mut seen = BTreeMap::from([(start, 0usize)]);
     let mut here = start;
     loop {
-        let Some(&next) = consumers[here].iter().filter(|c| stuck.contains(c)).min() else {
+        let readers = graph.neighbors_directed(nodes[here], petgraph::Direction::Incoming);
+        let Some(next) = readers.map(|n| graph[n]).filter(|c| cycle.contains(c)).min() else {
             return path;
         };
         if let Some(&at) = seen.get(&next) {

@@ -280,6 +280,12 @@ pub trait StageKind: Send + Sync + 'static {
     const INPUTS: &'static [Port];
     const OUTPUTS: &'static [Port];
 
+    /// Top-level parameters that say where data lives rather than what it is (the folder
+    /// `load_meshes` reads): left out of the key, which then relies on
+    /// [`fingerprint`](Self::fingerprint) for what was read, so that moving the data recomputes
+    /// nothing.
+    const LOCATION_PARAMS: &'static [&'static str] = &[];
+
     /// Range checks beyond what the types express (powers of two, batch ≥ 2, …).
     fn validate(_params: &Self::Params) -> Result<(), ParamError> {
         Ok(())
@@ -314,6 +320,8 @@ pub trait Stage: Send + Sync {
     fn resolve(&self, raw: &serde_json::Value) -> Result<serde_json::Value, ParamError>;
     /// See [`StageKind::fingerprint`].
     fn fingerprint(&self, params: &serde_json::Value) -> Result<Option<String>, StageError>;
+    /// See [`StageKind::LOCATION_PARAMS`].
+    fn location_params(&self) -> &'static [&'static str];
     /// Run on resolved parameters.
     fn run(&self, params: &serde_json::Value, ctx: &Context) -> Result<Outputs, StageError>;
 }
@@ -365,6 +373,9 @@ impl<K: StageKind> Stage for Typed<K> {
     }
     fn fingerprint(&self, params: &serde_json::Value) -> Result<Option<String>, StageError> {
         K::fingerprint(&Self::parse(params).map_err(StageError::other)?)
+    }
+    fn location_params(&self) -> &'static [&'static str] {
+        K::LOCATION_PARAMS
     }
     fn run(&self, params: &serde_json::Value, ctx: &Context) -> Result<Outputs, StageError> {
         let params = Self::parse(params).map_err(StageError::other)?;

@@ -121,6 +121,52 @@ fn plans_a_good_pipeline_in_order() {
 }
 
 #[test]
+fn stages_follow_what_they_read_and_otherwise_the_file() {
+    let r = registry();
+    let names = |text: &str| -> Vec<String> {
+        let doc = engine::load_str("p.yaml", text).unwrap();
+        engine::plan(&doc, &r, &[]).unwrap().stages.iter().map(|s| s.name.clone()).collect()
+    };
+    let text = "name: p\nstages:\n  q: { kind: double, inputs: { x: s.out } }\n  p: { kind: source }\n  s: { kind: source }\n  r: { kind: double, inputs: { x: p.out } }\n  z: { kind: source }\n";
+    assert_eq!(names(text), ["s", "q", "p", "r", "z"]);
+    let text =
+        "name: p\nstages:\n  z: { kind: source }\n  y: { kind: source }\n  x: { kind: source }\n";
+    assert_eq!(names(text), ["z", "y", "x"]);
+}
+
+#[test]
+fn a_job_travels_as_json_and_runs_the_same() {
+    use engine::{Job, JobOutcome};
+    let r = registry();
+    let doc = engine::load_str("p.yaml", GOOD).unwrap();
+    let plan = engine::plan(&doc, &r, &[]).unwrap();
+    let job = Job::for_stage(&plan, 0, &BTreeMap::new(), false, None).unwrap();
+    let text = serde_json::to_string(&job).unwrap();
+    let back: Job = serde_json::from_str(&text).unwrap();
+    assert_eq!(back, job);
+    assert_eq!(back.key(), job.key());
+    let dir = tempfile::tempdir().unwrap();
+    let store: std::sync::Arc<dyn cache::Store> =
+        std::sync::Arc::new(cache::Cache::open(dir.path()).unwrap());
+    let env = engine::exec::JobEnv {
+        progress: std::sync::Arc::new(engine::NoProgress),
+        on_start: &|| {},
+    };
+    let ran = engine::execute(&back, plan.stages[0].kind, &store, &env);
+    let JobOutcome::Done { status: Status::Ran, outputs, .. } = ran else { panic!("{ran:?}") };
+    let again = engine::execute(&job, plan.stages[0].kind, &store, &env);
+    let JobOutcome::Done { status: Status::Cached, outputs: cached, .. } = again else {
+        panic!("{again:?}")
+    };
+    assert_eq!(outputs, cached);
+    // A job for another kind version is refused, not run.
+    let mut stale = job.clone();
+    stale.key_document.kind_version += 1;
+    let refused = engine::execute(&stale, plan.stages[0].kind, &store, &env);
+    assert!(matches!(refused, JobOutcome::Failed { .. }), "{refused:?}");
+}
+
+#[test]
 fn nested_range_errors_point_at_their_value() {
     let e = plan_text(GOOD, &[]).map(|_| ());
     assert!(e.is_ok());
@@ -136,7 +182,8 @@ fn nested_range_errors_point_at_their_value() {
 #[test]
 fn a_run_caches_and_cuts_off() {
     let dir = tempfile::tempdir().unwrap();
-    let cache = cache::Cache::open(&dir.path().join("c")).unwrap();
+    let cache: std::sync::Arc<dyn cache::Store> =
+        std::sync::Arc::new(cache::Cache::open(&dir.path().join("c")).unwrap());
     let r = registry();
     let run = |text: &str| {
         let doc = engine::load_str("p.yaml", text).unwrap();
@@ -165,7 +212,7 @@ fn a_run_caches_and_cuts_off() {
     );
     let doc = engine::load_str("p.yaml", &other.replace("value: 2", "value: 3")).unwrap();
     let plan = engine::plan(&doc, &r, &[]).unwrap();
-    let states = engine::assess(&plan, Some(&cache), &BTreeSet::new()).unwrap();
+    let states = engine::assess(&plan, Some(cache.as_ref()), &BTreeSet::new()).unwrap();
     let reasons: Vec<String> = states[0].reasons.iter().map(|r| r.to_string()).collect();
     assert_eq!(reasons, ["with.value 2.0 → 3.0"]);
 }

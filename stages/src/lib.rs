@@ -57,5 +57,6 @@ fn test_kinds(r: &mut Registry) {
     r.register::<testing::Sum>();
     r.register::<testing::Fail>();
     r.register::<testing::Sleep>();
+    r.register::<testing::Meet>();
     r.register::<testing::Text>();
 }

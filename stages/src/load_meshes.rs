@@ -7,14 +7,17 @@
 //! exported Parquet file), and each skip is also sent as a progress message. Without it the first
 //! bad file fails the stage with an error naming the file.
 //!
-//! The path resolves against the working directory. The stage's key holds only its parameters,
-//! so a run must be forced when the files change (see [`fingerprint`] for what the engine can
-//! mix into the key); downstream stages see the new content through the output digest.
+//! The path resolves against the working directory. It says where the data lives, not what it
+//! is, so it stays out of the key ([`LOCATION_PARAMS`](StageKind::LOCATION_PARAMS)): the key
+//! holds [`fingerprint`], a digest of the files' names relative to the folder and of their
+//! contents, so moving the folder (or reading it on another machine) recomputes nothing, and
+//! changed files make the stage stale. Nothing in the output depends on the folder either (the
+//! `skipped` records name files relatively).
 
 use std::path::{Path, PathBuf};
 
 use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
-use geometry::load::{find_files, load_mesh, LoadError};
+use geometry::load::{base_folder, find_files, load_mesh, relative_name, LoadError};
 use geometry::Mesh;
 use rayon::prelude::*;
 use schemars::JsonSchema;
@@ -44,7 +47,9 @@ pub struct LoadMeshesParams {
 impl StageKind for LoadMeshes {
     type Params = LoadMeshesParams;
     const KIND: &'static str = "load_meshes";
-    const VERSION: u32 = 1;
+    /// 2: the path left the key; the fingerprint hashes relative names and content digests.
+    const VERSION: u32 = 2;
+    const LOCATION_PARAMS: &'static [&'static str] = &["path"];
     const DOC: &'static str =
         "a folder or glob of OBJ/STL/PLY/OFF meshes, one row per file in name order, with a clear error per bad file";
     const INPUTS: &'static [Port] = &[];
@@ -67,6 +72,7 @@ impl StageKind for LoadMeshes {
 
     fn run(p: &LoadMeshesParams, ctx: &Context) -> Result<Outputs, StageError> {
         let files = find_files(Path::new(&p.path)).map_err(StageError::other)?;
+        let base = base_folder(Path::new(&p.path));
         ctx.progress().set_total(files.len() as u64);
         let loaded: Vec<Result<Mesh, LoadError>> = files
             .par_iter()
@@ -87,9 +93,10 @@ impl StageKind for LoadMeshes {
                 }
                 Err(e) if p.skip_bad => {
                     ctx.progress().message(&format!("skipped {e}"));
-                    skipped.push(
-                        serde_json::json!({ "file": file_name(path), "error": e.to_string() }),
-                    );
+                    // Named relatively, so that the output does not depend on the folder.
+                    let name = relative_name(&base, path);
+                    let error = e.to_string().replacen(&path.display().to_string(), &name, 1);
+                    skipped.push(serde_json::json!({ "file": file_name(path), "error": error }));
                 }
                 Err(e) => return Err(StageError::other(e)),
             }
@@ -110,7 +117,8 @@ impl StageKind for LoadMeshes {
 /// into the stage's key so that changed files make the stage stale.
 pub fn fingerprint(params: &LoadMeshesParams) -> Result<String, StageError> {
     let files: Vec<PathBuf> = find_files(Path::new(&params.path)).map_err(StageError::other)?;
-    geometry::load::fingerprint(&files).map_err(StageError::other)
+    let base = base_folder(Path::new(&params.path));
+    geometry::load::fingerprint(&base, &files).map_err(StageError::other)
 }
 
 fn stem(path: &Path) -> String {
@@ -166,7 +174,8 @@ mod tests {
         let skipped: serde_json::Value =
             serde_json::from_str(&table.schema().metadata()[SKIPPED_KEY]).unwrap();
         assert_eq!(skipped[0]["file"], "c.obj");
-        assert!(skipped[0]["error"].as_str().unwrap().contains("not finite"));
+        let error = skipped[0]["error"].as_str().unwrap();
+        assert!(error.starts_with("c.obj: ") && error.contains("not finite"), "{error}");
     }
 
     #[test]

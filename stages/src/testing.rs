@@ -1,7 +1,8 @@
 //! Test-only stage kinds (behind the `test-stages` feature), small enough to exercise every
 //! engine path from the integration tests: `constant` (a table of numbers), `add` (two inputs,
 //! one optional), `sum` (a variadic input), `fail` (always fails), `sleep` (waits, then passes
-//! its input through) and `text` (a file artifact).
+//! its input through), `meet` (waits until a number of its kind meet, proving they run at once)
+//! and `text` (a file artifact).
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -248,6 +249,64 @@ impl StageKind for Sleep {
                 ctx.save_state(&done.to_le_bytes())?;
                 last_save = Instant::now();
             }
+        }
+        let t = ctx.table("input")?.clone();
+        Ok(single("output", Artifact::Table(t)))
+    }
+}
+
+/// Parameters of `meet`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct MeetParams {
+    /// The meeting folder (shared by the stages that meet).
+    pub dir: String,
+    /// This stage's name in the folder (distinct per stage).
+    pub me: String,
+    /// How many stages must have arrived (this one included) before any leaves.
+    pub count: usize,
+    /// Give up (and fail) after this many milliseconds.
+    pub timeout_ms: u64,
+}
+
+impl Default for MeetParams {
+    fn default() -> Self {
+        Self { dir: String::new(), me: String::new(), count: 1, timeout_ms: 120_000 }
+    }
+}
+
+/// `meet`: writes its name into `dir`, then waits until `count` names are there, then passes its
+/// input through. Stages that meet can only all finish if they ran at the same time, so a run
+/// that succeeds proves concurrency without looking at a clock.
+pub struct Meet;
+
+impl StageKind for Meet {
+    type Params = MeetParams;
+    const KIND: &'static str = "meet";
+    const VERSION: u32 = 1;
+    const DOC: &'static str =
+        "waits until `count` meet stages arrived in `dir`, then passes its input through (test stage)";
+    const INPUTS: &'static [Port] = &[Port::new("input", NUMBER, "passed through")];
+    const OUTPUTS: &'static [Port] = &[Port::new("output", NUMBER, "the input, unchanged")];
+
+    fn run(p: &Self::Params, ctx: &Context) -> Result<Outputs, StageError> {
+        let dir = std::path::Path::new(&p.dir);
+        let io = |e: std::io::Error| StageError::failed(format!("`{}`: {e}", dir.display()));
+        std::fs::create_dir_all(dir).map_err(io)?;
+        std::fs::write(dir.join(&p.me), b"").map_err(io)?;
+        let start = Instant::now();
+        loop {
+            let here = std::fs::read_dir(dir).map_err(io)?.count();
+            if here >= p.count {
+                break;
+            }
+            if start.elapsed() > Duration::from_millis(p.timeout_ms) {
+                return Err(StageError::failed(format!(
+                    "only {here} of {} arrived in {} ms",
+                    p.count, p.timeout_ms
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(5));
         }
         let t = ctx.table("input")?.clone();
         Ok(single("output", Artifact::Table(t)))

@@ -221,3 +221,36 @@ fn dry_run_says_what_would_run_and_runs_nothing() {
     assert_eq!(v["stages"].as_array().unwrap().len(), 6);
     assert!(!p.join(".pipeline").exists());
 }
+
+#[test]
+fn moving_the_data_folder_recomputes_nothing() {
+    let p = Project::new();
+    let triangle = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+    p.file("here/kit/a.obj", triangle);
+    p.file("here/kit/b.obj", &triangle.replace("v 0 1 0", "v 0 2 0"));
+    let pipeline = |path: &str| {
+        format!(
+            "name: moved\nstages:\n  load:\n    kind: load_meshes\n    with: {{ path: {path} }}\n\
+             outputs:\n  load.meshes: out.parquet\n"
+        )
+    };
+    p.file("p.yaml", &pipeline("here/kit"));
+    let first = p.run(&["run", "p.yaml", "--json"]).ok();
+    assert_eq!(first.with_status("ran"), ["load"]);
+    let written = std::fs::read(p.join("out.parquet")).unwrap();
+
+    // The same files elsewhere, named by an absolute path: the key stays, nothing runs.
+    std::fs::create_dir_all(p.join("there")).unwrap();
+    std::fs::rename(p.join("here/kit"), p.join("there/kit")).unwrap();
+    let moved = p.join("there/kit").display().to_string();
+    p.file("p.yaml", &pipeline(&moved));
+    assert!(stale(&p, &[]).is_empty(), "{:?}", stale(&p, &[]));
+    let second = p.run(&["run", "p.yaml", "--json"]).ok();
+    assert_eq!(second.with_status("cached"), ["load"]);
+    assert_eq!(first.keys(), second.keys());
+    assert_eq!(std::fs::read(p.join("out.parquet")).unwrap(), written);
+
+    // Changed content is another key, and status says the files changed.
+    p.file("there/kit/b.obj", triangle);
+    assert_eq!(stale(&p, &[])["load"], ["files read from outside the cache changed"]);
+}

@@ -1,7 +1,7 @@
-//! Concurrency on the event stream: independent stages overlap in time, `--jobs 1` serializes
-//! them, the digests are the same either way; a failing stage stops only its dependents.
-
-use std::collections::BTreeMap;
+//! Concurrency on the event stream: independent stages run at once (they meet), `--jobs 1`
+//! runs one at a time (each stage finishes before the next starts), the digests are the same
+//! either way; a failing stage stops only its dependents. No clock is read: the order of the
+//! events is the evidence.
 
 use serde_json::Value;
 
@@ -11,54 +11,67 @@ const FAN: &str = "\
 name: fan
 stages:
   c: { kind: constant, with: { value: 3 } }
-  s1: { kind: sleep, inputs: { input: c.value }, with: { ms: 300 } }
-  s2: { kind: sleep, inputs: { input: c.value }, with: { ms: 301 } }
-  s3: { kind: sleep, inputs: { input: c.value }, with: { ms: 302 } }
+  s1: { kind: sleep, inputs: { input: c.value }, with: { ms: 30 } }
+  s2: { kind: sleep, inputs: { input: c.value }, with: { ms: 31 } }
+  s3: { kind: sleep, inputs: { input: c.value }, with: { ms: 32 } }
   total: { kind: sum, inputs: { x: s1.output, y: s2.output, z: s3.output } }
 ";
 
-/// Stage → (started, finished) for stages that ran.
-fn intervals(events: &[Value]) -> BTreeMap<String, (f64, f64)> {
+/// Three stages that can only finish together: each waits until all three have arrived.
+fn meeting(dir: &str) -> String {
+    let meet = |me: &str| {
+        format!("  {me}: {{ kind: meet, inputs: {{ input: c.value }}, with: {{ dir: '{dir}', me: {me}, count: 3 }} }}\n")
+    };
+    format!(
+        "name: meeting\nstages:\n  c: {{ kind: constant, with: {{ value: 3 }} }}\n{}{}{}  total: {{ kind: sum, inputs: {{ x: m1.output, y: m2.output, z: m3.output }} }}\n",
+        meet("m1"),
+        meet("m2"),
+        meet("m3")
+    )
+}
+
+/// The `(event, stage)` pairs of starts and finishes of stages that ran, in order.
+fn order(events: &[Value]) -> Vec<(String, String)> {
     events
         .iter()
-        .filter(|e| e["event"] == "finish" && e["status"] == "ran")
-        .map(|e| {
-            (
-                e["stage"].as_str().unwrap().to_string(),
-                (e["started"].as_f64().unwrap(), e["finished"].as_f64().unwrap()),
-            )
-        })
+        .filter(|e| e["event"] == "start" || (e["event"] == "finish" && e["status"] == "ran"))
+        .map(|e| (e["event"].as_str().unwrap().into(), e["stage"].as_str().unwrap().into()))
         .collect()
 }
 
-fn overlap(a: (f64, f64), b: (f64, f64)) -> bool {
-    a.0 < b.1 && b.0 < a.1
+fn at(order: &[(String, String)], event: &str, stage: &str) -> usize {
+    order
+        .iter()
+        .position(|(e, s)| e == event && s == stage)
+        .unwrap_or_else(|| panic!("no {event} of {stage} in {order:?}"))
 }
 
 #[test]
-fn independent_stages_overlap_and_jobs_one_serializes() {
+fn independent_stages_run_at_once_and_jobs_one_serializes() {
+    let p = Project::new();
+    let dir = p.path().join("meeting");
+    p.file("m.yaml", &meeting(&dir.display().to_string()));
+    let met = p.run(&["run", "m.yaml", "--json", "--jobs", "3"]).ok();
+    let o = order(&met.events());
+    // All three started before any of them finished, and the sum started after all finished.
+    let last_start = ["m1", "m2", "m3"].iter().map(|s| at(&o, "start", s)).max().unwrap();
+    let first_finish = ["m1", "m2", "m3"].iter().map(|s| at(&o, "finish", s)).min().unwrap();
+    let last_finish = ["m1", "m2", "m3"].iter().map(|s| at(&o, "finish", s)).max().unwrap();
+    assert!(last_start < first_finish, "{o:?}");
+    assert!(at(&o, "start", "total") > last_finish, "{o:?}");
+
     let wide = Project::new();
     wide.file("p.yaml", FAN);
     let parallel = wide.run(&["run", "p.yaml", "--json", "--jobs", "3"]).ok();
-    let t = intervals(&parallel.events());
-    assert!(
-        overlap(t["s1"], t["s2"]) && overlap(t["s2"], t["s3"]) && overlap(t["s1"], t["s3"]),
-        "{t:?}"
-    );
-    // The sum starts after every input finished.
-    for s in ["s1", "s2", "s3"] {
-        assert!(t["total"].0 >= t[s].1, "{t:?}");
-    }
-
     let narrow = Project::new();
     narrow.file("p.yaml", FAN);
     let serial = narrow.run(&["run", "p.yaml", "--json", "--jobs", "1"]).ok();
-    let t = intervals(&serial.events());
-    let names: Vec<&String> = t.keys().collect();
-    for (i, a) in names.iter().enumerate() {
-        for b in &names[i + 1..] {
-            assert!(!overlap(t[*a], t[*b]), "{a} and {b} overlap with --jobs 1: {t:?}");
-        }
+    // With one worker every start is followed by its own finish.
+    let o = order(&serial.events());
+    assert_eq!(o.len(), 10, "{o:?}");
+    for pair in o.chunks(2) {
+        assert_eq!((pair[0].0.as_str(), pair[1].0.as_str()), ("start", "finish"), "{o:?}");
+        assert_eq!(pair[0].1, pair[1].1, "{o:?}");
     }
     assert_eq!(parallel.keys(), serial.keys());
     assert_eq!(parallel.outputs(), serial.outputs());
@@ -105,7 +118,7 @@ stages:
 #[test]
 fn a_closed_stdout_is_not_a_crash() {
     let p = Project::new();
-    p.file("p.yaml", FAN.replace("300", "20").as_str());
+    p.file("p.yaml", FAN);
     let mut child = command(p.path())
         .args(["run", "p.yaml", "--json"])
         .stdout(std::process::Stdio::piped())

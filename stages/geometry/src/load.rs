@@ -143,18 +143,52 @@ pub fn read(path: &Path) -> Result<Vec<u8>, LoadError> {
     })
 }
 
-/// A blake3 digest over the names and contents of `files`, for keying a stage on what it read.
-pub fn fingerprint(files: &[PathBuf]) -> Result<String, LoadError> {
+/// A blake3 digest over the names of `files` relative to `base` and the blake3 digests of
+/// their contents, for keying a stage on what it read: the same files in another folder (data
+/// moved, or on another machine) give the same digest. A file outside `base` counts by its file
+/// name.
+pub fn fingerprint(base: &Path, files: &[PathBuf]) -> Result<String, LoadError> {
     let mut hasher = blake3::Hasher::new();
     for path in files {
         let bytes = read(path)?;
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = relative_name(base, path);
         hasher.update(&(name.len() as u64).to_le_bytes());
         hasher.update(name.as_bytes());
-        hasher.update(&(bytes.len() as u64).to_le_bytes());
-        hasher.update(&bytes);
+        hasher.update(blake3::hash(&bytes).as_bytes());
     }
     Ok(hasher.finalize().to_hex().to_string())
+}
+
+/// `path` relative to `base` with `/` between components, or its file name when it lies
+/// outside `base`.
+pub fn relative_name(base: &Path, path: &Path) -> String {
+    match path.strip_prefix(base) {
+        Ok(rel) if !rel.as_os_str().is_empty() => {
+            let parts: Vec<String> =
+                rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+            parts.join("/")
+        }
+        _ => path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+    }
+}
+
+/// The folder that [`find_files`]'s results are named relative to: the folder itself, a glob's
+/// leading components without wildcards, or a file's parent folder.
+pub fn base_folder(pattern: &Path) -> PathBuf {
+    if pattern.is_dir() {
+        return pattern.to_path_buf();
+    }
+    if pattern.to_string_lossy().contains(['*', '?', '[']) {
+        let mut base = PathBuf::new();
+        for c in pattern.components() {
+            if c.as_os_str().to_string_lossy().contains(['*', '?', '[']) {
+                break;
+            }
+            base.push(c);
+        }
+        return base;
+    }
+    pattern.parent().map(Path::to_path_buf).unwrap_or_default()
 }
 
 /// Split polygon `poly` into a triangle fan, checking indices fit in `u32`.
@@ -459,9 +493,35 @@ mod tests {
     fn fingerprint_follows_content() {
         let dir = tempfile::tempdir().unwrap();
         let a = write(dir.path(), "a.obj", b"v 0 0 0");
-        let before = fingerprint(std::slice::from_ref(&a)).unwrap();
-        assert_eq!(before, fingerprint(std::slice::from_ref(&a)).unwrap());
+        let before = fingerprint(dir.path(), std::slice::from_ref(&a)).unwrap();
+        assert_eq!(before, fingerprint(dir.path(), std::slice::from_ref(&a)).unwrap());
         write(dir.path(), "a.obj", b"v 0 0 1");
-        assert_ne!(before, fingerprint(&[a]).unwrap());
+        assert_ne!(before, fingerprint(dir.path(), &[a]).unwrap());
+    }
+
+    #[test]
+    fn fingerprint_follows_relative_names_not_the_folder() {
+        let (one, two) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        for root in [one.path(), two.path()] {
+            std::fs::create_dir_all(root.join("kit/sub")).unwrap();
+            write(&root.join("kit"), "a.obj", b"v 0 0 0");
+            write(&root.join("kit/sub"), "b.obj", b"v 0 0 1");
+        }
+        let digest = |root: &Path, pattern: &str| {
+            let pattern = root.join(pattern);
+            let base = base_folder(&pattern);
+            fingerprint(&base, &find_files(&pattern).unwrap()).unwrap()
+        };
+        assert_eq!(digest(one.path(), "kit"), digest(two.path(), "kit"));
+        assert_eq!(digest(one.path(), "kit/*/*.obj"), digest(two.path(), "kit/*/*.obj"));
+        assert_eq!(base_folder(&one.path().join("kit/*/*.obj")), one.path().join("kit"));
+        assert_eq!(base_folder(&one.path().join("kit/a.obj")), one.path().join("kit"));
+        assert_eq!(
+            relative_name(&one.path().join("kit"), &one.path().join("kit/sub/b.obj")),
+            "sub/b.obj"
+        );
+        // A renamed file is another input.
+        std::fs::rename(two.path().join("kit/a.obj"), two.path().join("kit/c.obj")).unwrap();
+        assert_ne!(digest(one.path(), "kit"), digest(two.path(), "kit"));
     }
 }

@@ -20,6 +20,8 @@ use arrow::datatypes::{DataType, Field, Float64Type, Schema, UInt32Type};
 use arrow::record_batch::RecordBatch;
 use nalgebra::Vector3;
 
+use super::triples::Triples;
+
 /// One row of a contacts table.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ContactSet {
@@ -188,7 +190,8 @@ pub fn from_table(batch: &RecordBatch) -> Result<Vec<ContactSet>, ContactsError>
                 if array.is_null(row) {
                     return Err(fail("com is null".into()));
                 }
-                let base = (array.offset() + row) * 3;
+                // A sliced fixed-size list slices its values: row r is values 3r..3r + 3.
+                let base = row * 3;
                 if (base..base + 3).any(|i| values.is_null(i)) {
                     return Err(fail("com: null coordinate".into()));
                 }
@@ -231,47 +234,19 @@ fn com_column(array: &ArrayRef) -> Result<(&FixedSizeListArray, &Float64Array), 
     Ok((fixed, values))
 }
 
-/// A `list<fixed_size_list<float64, 3>>` column, checked once for its types.
-struct PointLists<'a> {
-    list: &'a ListArray,
-    inner: &'a FixedSizeListArray,
-    flat: &'a Float64Array,
-}
+/// A `list<fixed_size_list<float64, 3>>` column of points, read through the shared reader.
+struct PointLists<'a>(Triples<'a, Float64Type>);
 
 impl<'a> PointLists<'a> {
     fn new(batch: &'a RecordBatch, name: &'static str) -> Result<Self, ContactsError> {
         const EXPECTED: &str = "List(FixedSizeList(3 x Float64))";
         let array = batch.column_by_name(name).ok_or(ContactsError::MissingColumn(name))?;
-        let list = array.as_list_opt::<i32>().ok_or_else(|| wrong(name, array, EXPECTED))?;
-        let inner =
-            list.values().as_fixed_size_list_opt().ok_or_else(|| wrong(name, array, EXPECTED))?;
-        if inner.value_length() != 3 {
-            return Err(wrong(name, array, EXPECTED));
-        }
-        let flat = inner
-            .values()
-            .as_primitive_opt::<Float64Type>()
-            .ok_or_else(|| wrong(name, array, EXPECTED))?;
-        Ok(Self { list, inner, flat })
+        Triples::new(array).map(PointLists).ok_or_else(|| wrong(name, array, EXPECTED))
     }
 
     fn row(&self, row: usize) -> Result<Vec<Vector3<f64>>, String> {
-        if self.list.is_null(row) {
-            return Err("null list".into());
-        }
-        let offsets = self.list.value_offsets();
-        let (start, end) = (offsets[row] as usize, offsets[row + 1] as usize);
-        if (start..end).any(|i| self.inner.is_null(i)) {
-            return Err("null element".into());
-        }
-        let base = self.inner.offset() * 3;
-        let (lo, hi) = (base + start * 3, base + end * 3);
-        if (lo..hi).any(|i| self.flat.is_null(i)) {
-            return Err("null coordinate".into());
-        }
-        let values = &self.flat.values()[lo..hi];
         let points: Vec<Vector3<f64>> =
-            values.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
+            self.0.row(row)?.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect();
         if let Some(i) = points.iter().position(|p| !p.iter().all(|x| x.is_finite())) {
             return Err(format!("point {i} is not finite"));
         }
@@ -297,6 +272,18 @@ mod tests {
     fn round_trips() {
         let sets = vec![set(1), set(7)];
         assert_eq!(from_table(&to_table(&sets)).unwrap(), sets);
+    }
+
+    #[test]
+    fn sliced_tables_read_the_right_rows() {
+        let sets = vec![set(1), set(7), set(9)];
+        let table = to_table(&sets);
+        assert_eq!(from_table(&table.slice(1, 2)).unwrap(), sets[1..]);
+        assert_eq!(from_table(&table.slice(2, 1)).unwrap(), sets[2..]);
+        let mut moved = set(11);
+        moved.com = Vector3::new(0.5, -0.25, 2.0);
+        let table = to_table(&[set(10), moved.clone()]);
+        assert_eq!(from_table(&table.slice(1, 1)).unwrap(), vec![moved]);
     }
 
     #[test]

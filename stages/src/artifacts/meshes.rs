@@ -19,6 +19,8 @@ use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field, Float32Type, Schema, UInt32Type};
 use arrow::record_batch::RecordBatch;
 use engine::StageError;
+
+use super::triples::Triples;
 use geometry::Mesh;
 
 /// Why a table is not a valid meshes artifact.
@@ -207,48 +209,13 @@ fn wrong(column: &'static str, array: &ArrayRef, expected: &str) -> MeshesError 
     }
 }
 
-/// A `list<fixed_size_list<T, 3>>` column, checked once for its types.
-struct Triples<'a, T: arrow::datatypes::ArrowPrimitiveType> {
-    list: &'a ListArray,
-    flat: &'a arrow::array::PrimitiveArray<T>,
-    inner: &'a FixedSizeListArray,
-}
-
 fn triples<'a, T: arrow::datatypes::ArrowPrimitiveType>(
     batch: &'a RecordBatch,
     name: &'static str,
     expected: &str,
 ) -> Result<Triples<'a, T>, MeshesError> {
     let array = column(batch, name)?;
-    let list = array.as_list_opt::<i32>().ok_or_else(|| wrong(name, array, expected))?;
-    let inner =
-        list.values().as_fixed_size_list_opt().ok_or_else(|| wrong(name, array, expected))?;
-    if inner.value_length() != 3 {
-        return Err(wrong(name, array, expected));
-    }
-    let flat =
-        inner.values().as_primitive_opt::<T>().ok_or_else(|| wrong(name, array, expected))?;
-    Ok(Triples { list, flat, inner })
-}
-
-impl<T: arrow::datatypes::ArrowPrimitiveType> Triples<'_, T> {
-    /// The flat values of one row (three per element), or why they cannot be read.
-    fn row(&self, row: usize) -> Result<&[T::Native], String> {
-        if self.list.is_null(row) {
-            return Err("null list".into());
-        }
-        let offsets = self.list.value_offsets();
-        let (start, end) = (offsets[row] as usize, offsets[row + 1] as usize);
-        if (start..end).any(|i| self.inner.is_null(i)) {
-            return Err("null element".into());
-        }
-        // A fixed-size list's values are sliced with it: element i starts at value 3·i.
-        let (lo, hi) = (start * 3, end * 3);
-        if (lo..hi).any(|i| self.flat.is_null(i)) {
-            return Err("null coordinate".into());
-        }
-        Ok(&self.flat.values()[lo..hi])
-    }
+    Triples::new(array).ok_or_else(|| wrong(name, array, expected))
 }
 
 #[cfg(test)]

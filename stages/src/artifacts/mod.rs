@@ -6,6 +6,7 @@ pub mod grasps;
 pub mod log;
 pub mod meshes;
 pub mod scores;
+mod triples;
 pub mod voxels;
 
 use engine::{ArtifactType, Form};
