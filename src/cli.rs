@@ -39,7 +39,7 @@ pub struct SetArgs {
 pub enum Command {
     /// Run what is stale, reuse the rest, write `outputs:`
     #[command(
-        after_help = "Examples:\n  pipeline run pipelines/quick.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800 --jobs 4\n  pipeline run pipelines/grasp.yaml --only gan --json\n  pipeline run pipelines/quick-seeds.yaml --set gan.matrix.seed=[1,2,3,4,5]\n  pipeline run pipelines/quick-seeds.yaml --only 'pg@seed=2'"
+        after_help = "Examples:\n  pipeline run pipelines/quick.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800 --jobs 4\n  pipeline run pipelines/grasp.yaml --only gan --json\n  pipeline run pipelines/quick-seeds.yaml --set gan.matrix.seed=[1,2,3,4,5]\n  pipeline run pipelines/quick-seeds.yaml --only 'pg@seed=2'\n  pipeline run pipelines/quick-seeds.yaml --executor slurm --cache-dir /shared/cache\n\nOn a cluster (--executor slurm): stages whose inputs are ready are submitted with sbatch (a job array when several are ready together), this process follows them and prints the same progress and --json events; a failed job fails its stage with the job id and the end of its output; a job lost to a node failure or preemption is submitted once more; Ctrl-C cancels the run's jobs; a run started again after this process was killed reattaches to its jobs still queued or running."
     )]
     Run {
         file: PathBuf,
@@ -68,8 +68,29 @@ pub enum Command {
         /// No progress on stderr
         #[arg(long, short = 'q')]
         quiet: bool,
+        /// Where stages run: `local` (a thread pool here) or `slurm` (one `sbatch` job per
+        /// ready stage, job arrays for stages ready together; the cache folder must be one every
+        /// node sees; per-stage `resources:` in the pipeline file)
+        #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
+        executor: ExecutorKind,
+        /// With `--executor slurm`: the folder for job files, job ids and job output, seen by
+        /// every node [default: beside the cache, `<cache-dir>-slurm`]
+        #[arg(long, value_name = "DIR")]
+        slurm_dir: Option<PathBuf>,
         #[command(flatten)]
         cache: CacheArgs,
+    },
+    /// Run one stage job on a cluster node (what `--executor slurm` submits)
+    #[command(
+        hide = true,
+        after_help = "Examples:\n  pipeline worker .pipeline-slurm/jobs/KEY.job.json\n  pipeline worker --list .pipeline-slurm/jobs/KEY.list   (in a job array: line $SLURM_ARRAY_TASK_ID)"
+    )]
+    Worker {
+        /// The job file the controller wrote
+        file: Option<PathBuf>,
+        /// A list of job files, one per line: run line $SLURM_ARRAY_TASK_ID
+        #[arg(long, value_name = "LIST", conflicts_with = "file")]
+        list: Option<PathBuf>,
     },
     /// Each stage fresh or stale, with the reasons
     #[command(
@@ -169,6 +190,13 @@ pub enum Command {
         #[command(flatten)]
         cache: CacheArgs,
     },
+}
+
+/// Where `run` runs stages.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ExecutorKind {
+    Local,
+    Slurm,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]

@@ -13,19 +13,41 @@ use engine::diag::{did_you_mean, suggest};
 use engine::{Event, Override, Plan, Registry, RunOptions};
 use serde_json::json;
 
-use crate::cli::{CacheArgs, Command, DagFormat};
+use crate::cli::{CacheArgs, Command, DagFormat, ExecutorKind};
 use crate::output::{Progress, Stdout};
+use crate::slurm::{Slurm, SlurmOptions};
 use crate::{exit, kinds, Usage};
 
 pub fn dispatch(command: Command) -> Result<u8> {
     let registry = stages::registry();
     match command {
-        Command::Run { file, set, only, force, jobs, dry_run, save_every, json, quiet, cache } => {
-            let save_every = Duration::from_secs(save_every);
-            run(
-                &registry, &file, &set.set, &only, &force, jobs, dry_run, save_every, json, quiet,
-                &cache,
-            )
+        Command::Run {
+            file,
+            set,
+            only,
+            force,
+            jobs,
+            dry_run,
+            save_every,
+            json,
+            quiet,
+            executor,
+            slurm_dir,
+            cache,
+        } => {
+            let how = How {
+                jobs,
+                dry_run,
+                save_every: Duration::from_secs(save_every),
+                json,
+                quiet,
+                executor,
+                slurm_dir,
+            };
+            run(&registry, &file, &set.set, &only, &force, &how, &cache)
+        }
+        Command::Worker { file, list } => {
+            crate::worker::run(&registry, file.as_deref(), list.as_deref())
         }
         Command::Status { file, set, json, cache } => {
             status(&registry, &file, &set.set, json, &cache)
@@ -110,20 +132,27 @@ fn stage_set(plan: &Plan<'_>, names: &[String], flag: &str) -> Result<BTreeSet<u
     Ok(out)
 }
 
-#[allow(clippy::too_many_arguments)]
+/// How `run` runs: the options beyond the pipeline and its selection.
+struct How {
+    jobs: Option<usize>,
+    dry_run: bool,
+    save_every: Duration,
+    json: bool,
+    quiet: bool,
+    executor: ExecutorKind,
+    slurm_dir: Option<PathBuf>,
+}
+
 fn run(
     registry: &Registry,
     file: &Path,
     set: &[String],
     only: &[String],
     force: &[String],
-    jobs: Option<usize>,
-    dry_run: bool,
-    save_every: Duration,
-    json: bool,
-    quiet: bool,
+    how: &How,
     cache_args: &CacheArgs,
 ) -> Result<u8> {
+    let How { jobs, dry_run, save_every, json, quiet, .. } = *how;
     let plan = load(registry, file, set)?;
     let force = stage_set(&plan, force, "--force")?;
     let only = if only.is_empty() { None } else { Some(stage_set(&plan, only, "--only")?) };
@@ -148,12 +177,33 @@ fn run(
     let options = RunOptions { jobs: jobs.unwrap_or(0), force, only, save_every: Some(save_every) };
     let mut out = Stdout::default();
     let mut progress = Progress::new(quiet);
-    let report = engine::run(&plan, &store, &options, &mut |e: &Event| {
+    let mut emit = |e: &Event| {
         progress.event(e);
         if json {
             out.json(e);
         }
-    })?;
+    };
+    let report = match how.executor {
+        ExecutorKind::Local => engine::run(&plan, &store, &options, &mut emit)?,
+        ExecutorKind::Slurm => {
+            let cache_dir = std::path::absolute(&dir)
+                .with_context(|| format!("cannot resolve `{}`", dir.display()))?;
+            let slurm_dir = match &how.slurm_dir {
+                Some(d) => std::path::absolute(d)
+                    .with_context(|| format!("cannot resolve `{}`", d.display()))?,
+                None => {
+                    let name = cache_dir.file_name().unwrap_or_default().to_string_lossy();
+                    cache_dir.with_file_name(format!("{name}-slurm"))
+                }
+            };
+            let exe = std::env::current_exe().context("cannot find the pipeline binary")?;
+            let options_slurm = SlurmOptions { dir: slurm_dir.clone(), cache_dir, exe };
+            let mut slurm = Slurm::new(&plan, &store, options_slurm)
+                .with_context(|| format!("cannot create `{}`", slurm_dir.display()))?;
+            crate::slurm::catch_interrupts();
+            engine::exec::schedule::drive(&plan, store.as_ref(), &mut slurm, &options, &mut emit)?
+        }
+    };
     for (stage, chain) in &report.failures {
         let kind = plan.index_of(stage).map(|i| plan.stages[i].kind.kind()).unwrap_or("?");
         eprintln!("error: stage `{stage}` (kind `{kind}`) failed: {}", chain.join(": "));

@@ -7,6 +7,8 @@ mod cli;
 mod commands;
 mod kinds;
 mod output;
+mod slurm;
+mod worker;
 
 use std::process::ExitCode;
 

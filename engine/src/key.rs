@@ -18,6 +18,7 @@
 //! | thread count (`--jobs`) | results never depend on it |
 //! | host name, user | caches may be shared between machines |
 //! | `outputs:` paths | where results are copied to does not change them |
+//! | `resources:` (cpus, memory, time, GPUs, partition of a cluster job) | where and with what a stage runs does not change what it computes; the device a training stage computes on is a parameter |
 //! | a kind's [`LOCATION_PARAMS`](crate::StageKind::LOCATION_PARAMS) (`load_meshes`'s `path`) | where data lives is not what it is: the fingerprint (`external`) holds the files' relative names and content digests, so moved data or another machine's copy keeps the key |
 //!
 //! Training stages that run on a device record the device and dtype among their parameters,

@@ -30,6 +30,6 @@ pub use load::{load_file, load_str, Document};
 pub use overrides::Override;
 pub use plan::{plan, Input, Plan, PlannedStage, Source};
 pub use stage::{
-    Artifact, ArtifactType, Context, Form, NoProgress, Outputs, ParamError, Port, ProgressSink,
-    Registry, ResumeStore, Stage, StageError, StageKind,
+    Artifact, ArtifactType, Context, Form, Needs, NoProgress, Outputs, ParamError, Port,
+    ProgressSink, Registry, ResumeStore, Stage, StageError, StageKind,
 };

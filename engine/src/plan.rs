@@ -54,6 +54,9 @@ pub struct PlannedStage<'r> {
     /// The kind's digest of what it reads from outside the cache ([`Stage::fingerprint`]).
     /// A failure to compute it leaves `None`: the stage then reports the problem when it runs.
     pub external: Option<String>,
+    /// What a cluster job of this stage asks for: the `resources:` block over the kind's
+    /// defaults ([`Stage::needs`]). Not part of the key.
+    pub resources: crate::spec::Resources,
 }
 
 /// The output a stage input is connected to.
@@ -663,6 +666,7 @@ pub fn plan<'r>(
                             .map(|(k, v)| (k.clone(), v.tag.clone()))
                             .collect(),
                         kind,
+                        resources: with_defaults(&stage.resources, kind.needs(&params)),
                         params,
                         seed,
                         inputs: ins,
@@ -704,6 +708,17 @@ pub fn plan<'r>(
         return Err(Diagnostics(errors));
     }
     Ok(Plan { name: spec.name.clone(), origin: doc.origin.clone(), stages, outputs, graph })
+}
+
+/// A `resources:` block with the kind's defaults filled in where it says nothing.
+fn with_defaults(
+    written: &crate::spec::Resources,
+    needs: crate::stage::Needs,
+) -> crate::spec::Resources {
+    let mut r = written.clone();
+    r.cpus = r.cpus.or(Some(needs.cpus));
+    r.gpus = r.gpus.or((needs.gpus > 0).then_some(needs.gpus));
+    r
 }
 
 /// The stage's own axes, with `--set STAGE.matrix…` applied.

@@ -38,4 +38,27 @@ pub struct StageSpec {
     /// expands into one instance per combination.
     #[serde(default)]
     pub matrix: Option<serde_json::Value>,
+    /// What a run needs from a cluster node (`--executor slurm`); not part of the key.
+    #[serde(default)]
+    pub resources: Resources,
+}
+
+/// A stage's `resources:` block: what its cluster job asks for. Unset fields take the kind's
+/// defaults ([`crate::Stage::needs`]) or the scheduler's.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Resources {
+    /// CPU cores (`--cpus-per-task`).
+    pub cpus: Option<u32>,
+    /// Memory, as Slurm writes it (`--mem`, e.g. `4G`).
+    pub mem: Option<String>,
+    /// Time limit, as Slurm writes it (`--time`, e.g. `2:00:00`).
+    pub time: Option<String>,
+    /// GPUs (`--gres=gpu:N`).
+    pub gpus: Option<u32>,
+    /// The partition (`--partition`).
+    pub partition: Option<String>,
+    /// Further `sbatch` flags, passed as they are.
+    #[serde(default)]
+    pub sbatch: Vec<String>,
 }

@@ -286,6 +286,13 @@ pub trait StageKind: Send + Sync + 'static {
     /// nothing.
     const LOCATION_PARAMS: &'static [&'static str] = &[];
 
+    /// What a run with these parameters needs from a cluster node by default (a pipeline's
+    /// `resources:` block overrides it): one core and no GPU unless the kind says otherwise
+    /// (training on `device: cuda` asks for a GPU).
+    fn needs(_params: &Self::Params) -> Needs {
+        Needs::default()
+    }
+
     /// Range checks beyond what the types express (powers of two, batch ≥ 2, …).
     fn validate(_params: &Self::Params) -> Result<(), ParamError> {
         Ok(())
@@ -301,6 +308,19 @@ pub trait StageKind: Send + Sync + 'static {
     /// Compute the outputs. Must be deterministic in (params, inputs, seed) whatever the
     /// thread count.
     fn run(params: &Self::Params, ctx: &Context) -> Result<Outputs, StageError>;
+}
+
+/// What one run of a kind needs from a cluster node, by default.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Needs {
+    pub cpus: u32,
+    pub gpus: u32,
+}
+
+impl Default for Needs {
+    fn default() -> Self {
+        Self { cpus: 1, gpus: 0 }
+    }
 }
 
 /// The object-safe face of a [`StageKind`], as the engine sees it. Parameters travel as JSON
@@ -322,6 +342,8 @@ pub trait Stage: Send + Sync {
     fn fingerprint(&self, params: &serde_json::Value) -> Result<Option<String>, StageError>;
     /// See [`StageKind::LOCATION_PARAMS`].
     fn location_params(&self) -> &'static [&'static str];
+    /// See [`StageKind::needs`]; parameters that do not parse need the defaults.
+    fn needs(&self, params: &serde_json::Value) -> Needs;
     /// Run on resolved parameters.
     fn run(&self, params: &serde_json::Value, ctx: &Context) -> Result<Outputs, StageError>;
 }
@@ -376,6 +398,9 @@ impl<K: StageKind> Stage for Typed<K> {
     }
     fn location_params(&self) -> &'static [&'static str] {
         K::LOCATION_PARAMS
+    }
+    fn needs(&self, params: &serde_json::Value) -> Needs {
+        Self::parse(params).map(|p| K::needs(&p)).unwrap_or_default()
     }
     fn run(&self, params: &serde_json::Value, ctx: &Context) -> Result<Outputs, StageError> {
         let params = Self::parse(params).map_err(StageError::other)?;

@@ -83,6 +83,10 @@ impl StageKind for PgFinetune {
         Port::new("log", LOG, "one row per iteration, with the quality's mean and std"),
     ];
 
+    fn needs(p: &Self::Params) -> engine::Needs {
+        p.device.needs()
+    }
+
     fn validate(p: &Self::Params) -> Result<(), ParamError> {
         validate_optimizer(p.batch_size, p.lr_g, p.lr_d, p.d_accuracy_gate)?;
         p.device.validate("device")

@@ -41,6 +41,10 @@ impl StageKind for Sample {
     const INPUTS: &'static [Port] = &[Port::new("checkpoint", CHECKPOINT, "a trained GAN")];
     const OUTPUTS: &'static [Port] = &[Port::new("voxels", VOXELS, "density grids, ids 0…count−1")];
 
+    fn needs(p: &Self::Params) -> engine::Needs {
+        p.device.needs()
+    }
+
     fn validate(p: &Self::Params) -> Result<(), ParamError> {
         if p.batch_size == 0 {
             return Err(ParamError::new("batch_size", "must be positive"));

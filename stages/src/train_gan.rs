@@ -45,6 +45,12 @@ impl DeviceKind {
         Ok(())
     }
 
+    /// What a run on this device needs from a cluster node: a GPU for `cuda`.
+    pub(crate) fn needs(self) -> engine::Needs {
+        let gpus = u32::from(self == DeviceKind::Cuda);
+        engine::Needs { gpus, ..engine::Needs::default() }
+    }
+
     pub(crate) fn device(self) -> Result<gan::Device, StageError> {
         match self {
             DeviceKind::Cpu => Ok(gan::Device::Cpu),
@@ -321,6 +327,10 @@ impl StageKind for TrainGan {
         ),
         Port::new("log", LOG, "one row per iteration"),
     ];
+
+    fn needs(p: &Self::Params) -> engine::Needs {
+        p.device.needs()
+    }
 
     fn validate(p: &Self::Params) -> Result<(), ParamError> {
         validate_optimizer(p.batch_size, p.lr_g, p.lr_d, p.d_accuracy_gate)?;

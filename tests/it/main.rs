@@ -9,4 +9,6 @@ mod matrix;
 mod parallel;
 mod pipelines;
 mod resume;
+mod services;
+mod slurm;
 mod support;
