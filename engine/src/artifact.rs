@@ -131,6 +131,9 @@ pub fn parquet_to_table(bytes: Vec<u8>) -> Result<(RecordBatch, Option<String>),
     Ok((batch, found))
 }
 
+/// One member's axis values (axis name → tag), as gathered inputs carry them.
+pub type Tags = std::collections::BTreeMap<String, serde_json::Value>;
+
 /// Schema metadata of a gathered table: the JSON list of its axis columns' names.
 pub const AXES_KEY: &str = "pipeline.axes";
 
@@ -148,9 +151,7 @@ pub enum GatherError {
 /// number, boolean, else utf8) and the axis names in the schema metadata under [`AXES_KEY`].
 /// The other metadata is the first member's. This is what a stage sees on a `stage.port[*]`
 /// input and what an `outputs:` entry `stage.port[*]` writes.
-pub fn gather_tables(
-    members: &[(&std::collections::BTreeMap<String, serde_json::Value>, &RecordBatch)],
-) -> Result<RecordBatch, GatherError> {
+pub fn gather_tables(members: &[(&Tags, &RecordBatch)]) -> Result<RecordBatch, GatherError> {
     use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int64Array, StringArray};
     use arrow::datatypes::{DataType, Field};
     use serde_json::Value;

@@ -443,8 +443,7 @@ fn run_one(
         };
 
         let mut artifacts = BTreeMap::new();
-        let mut gathered: BTreeMap<&str, Vec<(&BTreeMap<String, serde_json::Value>, RecordBatch)>> =
-            BTreeMap::new();
+        let mut gathered: BTreeMap<&str, Vec<(&artifact::Tags, RecordBatch)>> = BTreeMap::new();
         for slot in plan.input_slots(i) {
             let (port, src) = (slot.port, slot.source);
             let Some(digest) = inputs.get(&slot.key).copied() else {

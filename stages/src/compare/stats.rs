@@ -120,7 +120,8 @@ pub fn mann_whitney(a: &[f64], b: &[f64]) -> Option<MannWhitney> {
     let (f1, f2) = (n1 as f64, n2 as f64);
     let u1 = r1 - f1 * (f1 + 1.0) / 2.0;
     let u = u1.max(f1 * f2 - u1);
-    let exact = !(n1 > 8 && n2 > 8) && !ties;
+    // scipy's `auto`: exact unless both samples exceed 8 values or there are ties.
+    let exact = !(ties || n1 > 8 && n2 > 8);
     let p = if exact {
         2.0 * exact_sf(u.round() as usize, n1, n2)
     } else {
