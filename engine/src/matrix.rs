@@ -18,7 +18,7 @@ use std::sync::Arc;
 
 use serde_json::Value;
 
-use crate::diag::{did_you_mean, suggest};
+use crate::diag::{did_you_mean, suggest, IfEmpty};
 
 /// One value of an axis.
 #[derive(Clone, Debug, PartialEq)]
@@ -296,7 +296,7 @@ fn lookup(reference: &str, a: &Assignment) -> Result<Value, String> {
         return Err(format!(
             "`${{{reference}}}` names axis `{axis}`, which the stage does not have{}",
             did_you_mean(suggest(axis, names.iter().copied()))
-                .or_list(|| format!(" (its axes: {})", names.join(", ")))
+                .if_empty(|| format!(" (its axes: {})", names.join(", ")))
         ));
     };
     let mut here = &value.value;
@@ -323,20 +323,6 @@ fn lookup(reference: &str, a: &Assignment) -> Result<Value, String> {
         here = next;
     }
     Ok(here.clone())
-}
-
-trait OrList {
-    fn or_list(self, f: impl FnOnce() -> String) -> String;
-}
-
-impl OrList for String {
-    fn or_list(self, f: impl FnOnce() -> String) -> String {
-        if self.is_empty() {
-            f()
-        } else {
-            self
-        }
-    }
 }
 
 /// Every combination of the axes' values, the first axis varying slowest.

@@ -15,7 +15,7 @@ use std::path::PathBuf;
 use petgraph::graph::{DiGraph, NodeIndex};
 use serde_json::Value;
 
-use crate::diag::{did_you_mean, suggest, Diagnostic, Diagnostics};
+use crate::diag::{did_you_mean, suggest, Diagnostic, Diagnostics, IfEmpty};
 use crate::load::{improve, Document};
 use crate::matrix::{self, Assignment, Axis};
 use crate::overrides::{Override, ORIGIN};
@@ -166,13 +166,7 @@ impl Plan<'_> {
                 let names: Vec<&str> = axes.keys().map(String::as_str).collect();
                 return Err(format!(
                     "`{selector}`: stage `{base}` has no axis `{axis}`{}",
-                    did_you_mean(suggest(axis, names.iter().copied())).or_else_with(|| {
-                        if names.is_empty() {
-                            " (it is not expanded)".to_string()
-                        } else {
-                            format!(" (its axes: {})", names.join(", "))
-                        }
-                    })
+                    axis_hint(axis, &names)
                 ));
             }
             want.insert(axis, label);
@@ -265,6 +259,17 @@ pub fn describe(ty: &ArtifactType) -> String {
             format!("`{}` (.{extension} file, version {})", ty.name, ty.version)
         }
     }
+}
+
+/// "; did you mean `seed`?", or the stage's axes, or that it has none.
+fn axis_hint(axis: &str, names: &[&str]) -> String {
+    did_you_mean(suggest(axis, names.iter().copied())).if_empty(|| {
+        if names.is_empty() {
+            " (it is not expanded)".to_string()
+        } else {
+            format!(" (its axes: {})", names.join(", "))
+        }
+    })
 }
 
 /// `stage.port` or `stage.port[*]`.
@@ -886,16 +891,7 @@ fn parse_selector(
         };
         let Some(labels) = all_axes.get(axis) else {
             let names: Vec<&str> = all_axes.keys().map(String::as_str).collect();
-            return Err(format!(
-                "stage `{name}` has no axis `{axis}`{}",
-                did_you_mean(suggest(axis, names.iter().copied())).or_else_with(|| {
-                    if names.is_empty() {
-                        " (it is not expanded)".to_string()
-                    } else {
-                        format!(" (its axes: {})", names.join(", "))
-                    }
-                })
-            ));
+            return Err(format!("stage `{name}` has no axis `{axis}`{}", axis_hint(axis, &names)));
         };
         let label = labels
             .iter()
@@ -1095,24 +1091,6 @@ fn list_or_none(names: &[&str]) -> String {
         "none".to_string()
     } else {
         names.iter().map(|n| format!("`{n}`")).collect::<Vec<_>>().join(", ")
-    }
-}
-
-trait IfEmpty {
-    fn if_empty(self, f: impl FnOnce() -> String) -> String;
-    fn or_else_with(self, f: impl FnOnce() -> String) -> String;
-}
-
-impl IfEmpty for String {
-    fn if_empty(self, f: impl FnOnce() -> String) -> String {
-        if self.is_empty() {
-            f()
-        } else {
-            self
-        }
-    }
-    fn or_else_with(self, f: impl FnOnce() -> String) -> String {
-        self.if_empty(f)
     }
 }
 

@@ -36,6 +36,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifacts::{COMPARISON, FIGURE, SCORES, SVG};
+use crate::figure::Drawing;
 use crate::series::Series;
 use stats::{bootstrap_interval, mann_whitney, sign_test, student_quantile, welch, Moments};
 
@@ -46,7 +47,6 @@ pub struct Compare;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Objective {
-    /// Lower scores are the treatment's aim (the paper's adversarial objects).
     #[default]
     Minimize,
     Maximize,
@@ -56,15 +56,17 @@ pub enum Objective {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct CompareParams {
-    /// The direction the treatment aims for: `favors_treatment` and the sign test count the
-    /// replicates whose shift goes that way.
+    /// `minimize` (lower scores are the treatment's aim, as for the paper's adversarial objects)
+    /// or `maximize`: `favors_treatment` and the sign test count the replicates whose shift goes
+    /// that way.
     pub objective: Objective,
     /// Level of every interval (per replicate: Welch's; pooled: the bootstrap percentile).
     pub confidence: f64,
     /// Bootstrap resamples of the replicate shifts (seeded by the stage's seed).
     pub bootstrap: u32,
-    /// Names of the two inputs in the figure.
+    /// The treatment's name in the figure.
     pub treatment_label: String,
+    /// The control's name in the figure.
     pub control_label: String,
     /// Figure title (empty for none).
     pub title: String,

@@ -1,7 +1,52 @@
-//! What every figure shares: PNG encoding with fixed settings (the same pixels always give the
-//! same bytes) and number formatting for legends and ticks.
+//! What every figure shares: a [`Drawing`] is drawn once for PNG (plotters' bitmap backend,
+//! encoded with fixed settings, so the same pixels always give the same bytes) and once for SVG
+//! from the same code; and number formatting for legends and ticks.
 
 use engine::StageError;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+/// A figure that draws itself on any plotters backend.
+pub trait Drawing {
+    /// Width and height in pixels.
+    fn size(&self) -> (u32, u32);
+
+    /// Draw onto `root` (already of [`Drawing::size`]).
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>>;
+
+    /// The figure as PNG bytes (8-bit RGB).
+    fn png(&self) -> Result<Vec<u8>, StageError> {
+        let (w, h) = self.size();
+        let mut rgb = vec![0u8; w as usize * h as usize * 3];
+        {
+            let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+            self.draw(&root).map_err(|e| drawing_failed("PNG", e))?;
+            root.present().map_err(|e| drawing_failed("PNG", e))?;
+        }
+        encode_png(&rgb, w, h)
+    }
+
+    /// The figure as an SVG document.
+    fn svg(&self) -> Result<String, StageError> {
+        let mut out = String::new();
+        {
+            let root = SVGBackend::with_string(&mut out, self.size()).into_drawing_area();
+            self.draw(&root).map_err(|e| drawing_failed("SVG", e))?;
+            root.present().map_err(|e| drawing_failed("SVG", e))?;
+        }
+        Ok(out)
+    }
+}
+
+fn drawing_failed<E: std::error::Error + Send + Sync>(
+    what: &str,
+    error: DrawingAreaErrorKind<E>,
+) -> StageError {
+    StageError::failed(format!("drawing the {what} figure: {error}"))
+}
 
 /// 8-bit RGB pixels (`w`·`h`·3 bytes, rows top to bottom) as PNG, with no timestamps or other
 /// varying chunks.

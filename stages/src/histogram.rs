@@ -22,6 +22,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifacts::{BINS, FIGURE, SCORES, SVG};
+use crate::figure::Drawing;
 use crate::series::{read_series, Bins, Series};
 
 /// The `histogram` kind.

@@ -62,6 +62,17 @@ fn tiny_settings(extra: &[&str]) -> Vec<String> {
     sets.into_iter().flat_map(|s| ["--set".to_string(), s]).collect()
 }
 
+/// The grasp pipelines' quality settings for tiny runs: 8 prior objects, 2 grasps × 3 samples.
+const TINY_GRASP: [&str; 7] = [
+    "prior.count=8",
+    "pg.quality.grasp.grasps=2",
+    "pg.quality.grasp.samples=3",
+    "quality_pg.grasps=2",
+    "quality_pg.samples=3",
+    "quality_plain.grasps=2",
+    "quality_plain.samples=3",
+];
+
 /// Copies the shipped pipeline `file` into `p` and runs it, shrunk by `sets`, twice: the first
 /// run makes every output, the second executes nothing.
 fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
@@ -98,17 +109,8 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
 
 #[test]
 fn tiny_grasp_and_quick_pipelines_run_end_to_end() {
-    let grasp = [
-        "prior.count=8",
-        "pg.quality.grasp.grasps=2",
-        "pg.quality.grasp.samples=3",
-        "quality_pg.grasps=2",
-        "quality_pg.samples=3",
-        "quality_plain.grasps=2",
-        "quality_plain.samples=3",
-    ];
-    run_tiny(&Project::new(), "grasp.yaml", &tiny_settings(&grasp), "results/grasp");
-    run_tiny(&Project::new(), "quick.yaml", &tiny_settings(&grasp), "results/quick");
+    run_tiny(&Project::new(), "grasp.yaml", &tiny_settings(&TINY_GRASP), "results/grasp");
+    run_tiny(&Project::new(), "quick.yaml", &tiny_settings(&TINY_GRASP), "results/quick");
 }
 
 #[test]
@@ -139,16 +141,9 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     let p = Project::new();
     let file = "quick-seeds.yaml";
     p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
-    let sets = tiny_settings(&[
-        "prior.count=8",
-        "pg.quality.grasp.grasps=2",
-        "pg.quality.grasp.samples=3",
-        "quality_pg.grasps=2",
-        "quality_pg.samples=3",
-        "quality_plain.grasps=2",
-        "quality_plain.samples=3",
-        "effect.bootstrap=200",
-    ]);
+    let mut settings = TINY_GRASP.to_vec();
+    settings.push("effect.bootstrap=200");
+    let sets = tiny_settings(&settings);
     let mut args: Vec<&str> = vec!["run", file, "--json"];
     args.extend(sets.iter().map(String::as_str));
     let first = p.run(&args).ok();

@@ -6,8 +6,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::{CompareParams, Comparison, Objective};
-use crate::figure::{encode_png, format_tick};
-use engine::StageError;
+use crate::figure::{format_tick, Drawing};
 
 const REPLICATE: RGBColor = RGBColor(31, 119, 180);
 const POOLED: RGBColor = RGBColor(20, 20, 20);
@@ -81,32 +80,6 @@ impl Forest {
         }
     }
 
-    fn height(&self) -> u32 {
-        TOP + BOTTOM + ROW * self.lines.len().max(1) as u32
-    }
-
-    pub fn png(&self) -> Result<Vec<u8>, StageError> {
-        let (w, h) = (self.width, self.height());
-        let mut rgb = vec![0u8; w as usize * h as usize * 3];
-        {
-            let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-            self.draw(&root).map_err(|e| failed("PNG", e))?;
-            root.present().map_err(|e| failed("PNG", e))?;
-        }
-        encode_png(&rgb, w, h)
-    }
-
-    pub fn svg(&self) -> Result<String, StageError> {
-        let mut out = String::new();
-        {
-            let root =
-                SVGBackend::with_string(&mut out, (self.width, self.height())).into_drawing_area();
-            self.draw(&root).map_err(|e| failed("SVG", e))?;
-            root.present().map_err(|e| failed("SVG", e))?;
-        }
-        Ok(out)
-    }
-
     /// The x range: every finite interval end and zero, padded by a tenth.
     fn x_range(&self) -> (f64, f64) {
         let mut lo: f64 = 0.0;
@@ -128,6 +101,12 @@ impl Forest {
         }
         let pad = (hi - lo) * 0.1;
         (lo - pad, hi + pad)
+    }
+}
+
+impl Drawing for Forest {
+    fn size(&self) -> (u32, u32) {
+        (self.width, TOP + BOTTOM + ROW * self.lines.len().max(1) as u32)
     }
 
     fn draw<DB: DrawingBackend>(
@@ -222,11 +201,4 @@ fn short(p: f64) -> String {
     } else {
         format!("{p:.2e}")
     }
-}
-
-fn failed<E: std::error::Error + Send + Sync>(
-    what: &str,
-    e: DrawingAreaErrorKind<E>,
-) -> StageError {
-    StageError::failed(format!("drawing the {what} forest plot: {e}"))
 }

@@ -6,9 +6,8 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use super::{HistogramParams, SeriesHistogram};
-use crate::figure::{encode_png, format_tick, format_value};
+use crate::figure::{format_tick, format_value, Drawing};
 use crate::series::{Bins, Series};
-use engine::StageError;
 
 /// Series colors, in order (matplotlib's "tab10"); they repeat after ten series.
 const PALETTE: [RGBColor; 10] = [
@@ -87,29 +86,11 @@ impl Figure {
             layers,
         }
     }
+}
 
-    /// The figure as PNG bytes (8-bit RGB, no timestamps or other varying chunks).
-    pub fn png(&self) -> Result<Vec<u8>, StageError> {
-        let (w, h) = (self.width, self.height);
-        let mut rgb = vec![0u8; w as usize * h as usize * 3];
-        {
-            let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-            self.draw(&root).map_err(|e| drawing_failed("PNG", e))?;
-            root.present().map_err(|e| drawing_failed("PNG", e))?;
-        }
-        encode_png(&rgb, w, h)
-    }
-
-    /// The figure as an SVG document.
-    pub fn svg(&self) -> Result<String, StageError> {
-        let mut out = String::new();
-        {
-            let root =
-                SVGBackend::with_string(&mut out, (self.width, self.height)).into_drawing_area();
-            self.draw(&root).map_err(|e| drawing_failed("SVG", e))?;
-            root.present().map_err(|e| drawing_failed("SVG", e))?;
-        }
-        Ok(out)
+impl Drawing for Figure {
+    fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
     }
 
     fn draw<DB: DrawingBackend>(
@@ -209,7 +190,9 @@ impl Figure {
             .draw()?;
         Ok(())
     }
+}
 
+impl Figure {
     /// The outline of a step histogram: up and down the bar edges, from 0 to 0.
     fn outline(&self, heights: &[f64]) -> Vec<(f64, f64)> {
         let mut points = Vec::with_capacity(2 * heights.len() + 2);
@@ -221,11 +204,4 @@ impl Figure {
         points.push((self.bins.hi, 0.0));
         points
     }
-}
-
-fn drawing_failed<E: std::error::Error + Send + Sync>(
-    what: &str,
-    error: DrawingAreaErrorKind<E>,
-) -> StageError {
-    StageError::failed(format!("drawing the {what} figure: {error}"))
 }
