@@ -49,8 +49,8 @@ impl ConvOp {
         vec![n, self.g.cout, d, h, w]
     }
     fn weight_dims(&self) -> Vec<usize> {
-        let k = self.g.k;
-        vec![self.g.cout, self.g.cin, k, k, k]
+        let [kd, kh, kw] = self.g.k;
+        vec![self.g.cout, self.g.cin, kd, kh, kw]
     }
 
     /// The expected argument dimensions for a batch of `n` and the result's dimensions.

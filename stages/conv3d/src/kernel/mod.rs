@@ -1,6 +1,6 @@
 //! CPU kernels: the three batched convolution maps as blocked vol2col + GEMM.
 //!
-//! Every kernel works on contiguous NCDHW slices; `W` is the `(cout, cin·k³)` weight matrix and
+//! Every kernel works on contiguous NCDHW slices; `W` is the `(cout, cin·kd·kh·kw)` weight matrix and
 //! `col(x)` the col matrix of [`col`]. The maps are
 //! `conv_fwd: y = W · col(x)`, `conv_bwd_data: x = col2vol(Wᵀ · y)` and
 //! `conv_bwd_weight: W = Σ_b y_b · col(x_b)ᵀ`.
@@ -158,32 +158,49 @@ const GROUP_COLS: usize = 1024;
 struct Plan {
     group: usize,
     blocks: Vec<Block>,
-    /// Voxels of one output plane.
-    plane: usize,
 }
 
 /// The plan for a geometry: it depends on the shapes alone, so results do not depend on the
-/// thread count.
+/// thread count. Blocks are slabs of whole output planes; a plane of more than [`BLOCK_COLS`]
+/// voxels (the 64×64 frames of the video models) is cut into slabs of whole lines instead.
 fn plan(g: &Geometry) -> Plan {
-    let plane = (g.small[1] * g.small[2]).max(1);
+    let [nplanes, nlines, ow] = g.small;
+    let plane = (nlines * ow).max(1);
     let small = g.small_len().max(1);
     let group = if 2 * small <= GROUP_COLS { GROUP_COLS / small } else { 1 };
-    let nplanes = g.small[0];
-    let sp =
-        if group > 1 { nplanes.max(1) } else { (BLOCK_COLS / plane).max(1).min(nplanes.max(1)) };
     let nrows = g.col_rows();
-    let sr = (BLOCK_ELEMS / (group * sp * plane)).max(16).min(nrows.max(1));
-    let mut blocks = Vec::new();
-    for p0 in (0..nplanes).step_by(sp) {
-        for r0 in (0..nrows).step_by(sr) {
-            blocks
-                .push(Block { rows: r0..(r0 + sr).min(nrows), planes: p0..(p0 + sp).min(nplanes) });
+    // Column slabs: (planes, lines) ranges with contiguous columns.
+    let mut slabs = Vec::new();
+    if group == 1 && plane > BLOCK_COLS && nlines > 1 {
+        let sl = (BLOCK_COLS / ow.max(1)).max(1).min(nlines);
+        for p in 0..nplanes {
+            for l0 in (0..nlines).step_by(sl) {
+                slabs.push((p..p + 1, l0..(l0 + sl).min(nlines)));
+            }
+        }
+    } else {
+        let sp = if group > 1 {
+            nplanes.max(1)
+        } else {
+            (BLOCK_COLS / plane).max(1).min(nplanes.max(1))
+        };
+        for p0 in (0..nplanes).step_by(sp) {
+            slabs.push((p0..(p0 + sp).min(nplanes), 0..nlines));
         }
     }
-    Plan { group, blocks, plane }
+    let mut blocks = Vec::new();
+    for (planes, lines) in slabs {
+        let cols = (planes.len() * lines.len() * ow).max(1);
+        let sr = (BLOCK_ELEMS / (group * cols)).max(16).min(nrows.max(1));
+        for r0 in (0..nrows).step_by(sr) {
+            let rows = r0..(r0 + sr).min(nrows);
+            blocks.push(Block { rows, planes: planes.clone(), lines: lines.clone() });
+        }
+    }
+    Plan { group, blocks }
 }
 
-/// Copies the columns `cols` of plane slab `p0` of every sample in `ys` (each `(cout, small)`)
+/// Copies the `cols` columns from column `p0` of every sample in `ys` (each `(cout, small)`)
 /// side by side into `out` (`cout × ys.len()/y_len·cols`).
 fn gather<T: Elem>(ys: &[T], y_len: usize, g: &Geometry, p0: usize, cols: usize, out: &mut Vec<T>) {
     let (small, samples) = (g.small_len(), ys.len() / y_len);
@@ -298,13 +315,13 @@ pub(crate) fn conv_fwd<T: Elem>(x: &[T], w: &[T], g: &Geometry, n: usize) -> Vec
     if y_len == 0 || x_len == 0 {
         return y;
     }
-    let Plan { group, blocks, plane } = plan(g);
+    let Plan { group, blocks } = plan(g);
     y.par_chunks_mut(group * y_len).zip(x.par_chunks(group * x_len)).for_each_init(
         scratch,
         |(buf, phases, out), (ys, xs)| {
             let samples = xs.len() / x_len;
             for b in &blocks {
-                let cols = b.planes.len() * plane;
+                let cols = b.cols(g);
                 let ld = samples * cols;
                 buf.resize(b.rows.len() * ld, T::ZERO);
                 for (j, xb) in xs.chunks_exact(x_len).enumerate() {
@@ -313,7 +330,7 @@ pub(crate) fn conv_fwd<T: Elem>(x: &[T], w: &[T], g: &Geometry, n: usize) -> Vec
                 let lhs = Mat { ptr: w[b.rows.start..].as_ptr(), rs: rows as isize, cs: 1 };
                 let rhs = Mat { ptr: buf.as_ptr(), rs: ld as isize, cs: 1 };
                 let first = b.rows.start == 0;
-                let p0 = b.planes.start * plane;
+                let p0 = b.col_start(g);
                 if samples == 1 {
                     let dst = ys[p0..].as_mut_ptr();
                     // SAFETY: W[:, rows] is cout×|rows| at row stride `rows`; buf is |rows|×cols;
@@ -346,15 +363,15 @@ pub(crate) fn conv_bwd_data<T: Elem>(dy: &[T], w: &[T], g: &Geometry, n: usize) 
     if y_len == 0 || x_len == 0 {
         return dx;
     }
-    let Plan { group, blocks, plane } = plan(g);
+    let Plan { group, blocks } = plan(g);
     dx.par_chunks_mut(group * x_len).zip(dy.par_chunks(group * y_len)).for_each_init(
         scratch,
         |(buf, phases, gathered), (xs, ys)| {
             let samples = ys.len() / y_len;
             for b in &blocks {
-                let cols = b.planes.len() * plane;
+                let cols = b.cols(g);
                 let ld = samples * cols;
-                let p0 = b.planes.start * plane;
+                let p0 = b.col_start(g);
                 buf.resize(b.rows.len() * ld, T::ZERO);
                 // Wᵀ[rows, :]: element (r, co) lives at co·rows + r.
                 let lhs = Mat { ptr: w[b.rows.start..].as_ptr(), rs: 1, cs: rows as isize };
@@ -392,7 +409,7 @@ pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize
     if n == 0 || y_len == 0 || x_len == 0 {
         return vec![T::ZERO; w_len];
     }
-    let Plan { group, blocks, plane } = plan(g);
+    let Plan { group, blocks } = plan(g);
     let per_group = n.div_ceil(WGRAD_GROUPS).max(group);
     let groups = n.div_ceil(per_group);
     let partials: Vec<Vec<T>> = (0..groups)
@@ -401,8 +418,8 @@ pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize
             let mut acc = vec![T::ZERO; w_len];
             let samples = gi * per_group..((gi + 1) * per_group).min(n);
             for b in &blocks {
-                let cols = b.planes.len() * plane;
-                let p0 = b.planes.start * plane;
+                let cols = b.cols(g);
+                let p0 = b.col_start(g);
                 for s0 in samples.clone().step_by(group) {
                     let sub = s0..(s0 + group).min(samples.end);
                     let ld = sub.len() * cols;
@@ -420,7 +437,7 @@ pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize
                     };
                     // col blockᵀ: element (c, r) lives at r·ld + c.
                     let rhs = Mat { ptr: buf.as_ptr(), rs: 1, cs: ld as isize };
-                    let first = s0 == samples.start && b.planes.start == 0;
+                    let first = s0 == samples.start && p0 == 0;
                     let dst = acc[b.rows.start..].as_mut_ptr();
                     // SAFETY: lhs is cout×ld, the block transposed is ld×|rows|, dst is
                     // acc[:, rows] at row stride `rows`.

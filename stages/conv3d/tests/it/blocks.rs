@@ -12,7 +12,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// Checks `⟨∇ₓL, v⟩ = (L(x + v) − L(x − v)) / 2` for random directions `v`, in `x` and in `w`.
-fn check_directional(f: &dyn Fn(&Tensor, &Tensor) -> Tensor, x: &Arr, w: &Arr, seed: u64) {
+pub fn check_directional(f: &dyn Fn(&Tensor, &Tensor) -> Tensor, x: &Arr, w: &Arr, seed: u64) {
     let xv = Var::from_tensor(&tensor(x, DType::F64)).unwrap();
     let wv = Var::from_tensor(&tensor(w, DType::F64)).unwrap();
     let out = f(xv.as_tensor(), wv.as_tensor());

@@ -1,6 +1,8 @@
 //! Tests of the conv3d crate against a naive reference, finite differences and threads.
 
+mod axes;
 mod blocks;
+mod conv2d;
 mod determinism;
 mod forward;
 mod grad;
