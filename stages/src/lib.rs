@@ -1,5 +1,5 @@
 //! The stage kinds, one per file, and the registry that lists them. The domain code they wrap
-//! lives in the crates beside this one (`geometry`, `grasp`, `gan`).
+//! lives in the crates beside this one (`geometry`, `grasp`, `gan`, `video`).
 
 pub mod artifacts;
 pub mod compare;
@@ -20,6 +20,7 @@ mod series;
 pub mod summary;
 pub mod thin_objects;
 pub mod train_gan;
+pub mod video;
 pub mod voxelize;
 
 use engine::Registry;
@@ -42,6 +43,8 @@ pub fn registry() -> Registry {
     r.register::<summary::Summary>();
     r.register::<thin_objects::ThinObjects>();
     r.register::<voxelize::Voxelize>();
+    r.register::<video::push_sim::PushSim>();
+    r.register::<video::video_metrics::VideoMetrics>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
     r

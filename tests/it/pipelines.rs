@@ -18,7 +18,10 @@ fn every_shipped_pipeline_checks() {
     files.sort();
     let names: Vec<String> =
         files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["components.yaml", "grasp.yaml", "quick-seeds.yaml", "quick.yaml"]);
+    assert_eq!(
+        names,
+        ["components.yaml", "grasp.yaml", "quick-seeds.yaml", "quick.yaml", "video-data.yaml"]
+    );
     // The pipelines of recorded experiments that are not a shipped file with `--set`.
     let recorded: Vec<_> = std::fs::read_dir(root.join("docs/results"))
         .unwrap()
@@ -166,4 +169,36 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     assert_eq!(scores.num_rows(), 9);
     assert!(scores.column_by_name("seed").is_some());
     assert!(p.join("results/quick-seeds/log_pg_3.parquet").exists());
+}
+
+#[test]
+fn tiny_video_data_pipeline_runs_end_to_end_twice() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let p = Project::new();
+    let file = "video-data.yaml";
+    p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
+    let mut args = vec!["run", file, "--json"];
+    let sets = ["train.sequences=2", "test_seen.sequences=2", "test_novel.sequences=2"];
+    let sets: Vec<String> = sets
+        .iter()
+        .chain(&["train.length=3", "test_seen.length=3", "test_novel.length=3"])
+        .map(|s| s.to_string())
+        .collect();
+    for s in &sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    let first = p.run(&args);
+    assert_eq!(first.code, 0, "{}\n{}", first.stderr, first.stdout);
+    assert_eq!(first.with_status("ran").len(), 3, "{}", first.stdout);
+    let second = p.run(&args);
+    assert_eq!(second.code, 0, "{}", second.stderr);
+    assert!(second.with_status("ran").is_empty(), "second run: {}", second.stdout);
+    for split in ["train", "test_seen", "test_novel"] {
+        let t = read_table(&p.join(&format!("results/video/frames_{split}.parquet")));
+        assert_eq!(t.num_rows(), 6, "{split}");
+        let columns: Vec<&str> =
+            t.schema_ref().fields().iter().map(|f| f.name().as_str()).collect();
+        assert_eq!(columns, ["seq_id", "t", "split", "image", "state", "action", "objects"]);
+        assert_eq!(t.schema_ref().metadata()["split"], split);
+    }
 }
