@@ -13,6 +13,9 @@ use std::time::Instant;
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// A layer's forward map.
+type Map = Box<dyn Fn(&Tensor, &Tensor) -> candle_core::Result<Tensor>>;
+
 struct Layer {
     name: &'static str,
     transpose: bool,
@@ -101,10 +104,7 @@ fn main() -> candle_core::Result<()> {
         let x = Var::from_tensor(&seeded(&[batch, l.cin, l.size, l.size], 1)?)?;
         let out = if l.transpose { 2 * l.size } else { l.size / 2 };
         let g = seeded(&[batch, l.cout, out, out], 3)?;
-        let (candle, ours): (
-            Box<dyn Fn(&Tensor, &Tensor) -> _>,
-            Box<dyn Fn(&Tensor, &Tensor) -> _>,
-        ) = if l.transpose {
+        let (candle, ours): (Map, Map) = if l.transpose {
             let c = ConvTranspose2dConfig {
                 stride: [2; 2],
                 padding: [2; 2],

@@ -28,9 +28,12 @@ pub struct VideoMetrics;
 #[serde(default, deny_unknown_fields)]
 pub struct VideoMetricsParams {}
 
+/// What the means are taken over: model, probe, split, step.
+type Group = (String, String, String, u16);
+
 /// One comparison: a predicted (or identity) image against the truth.
 struct Pair<'a> {
-    group: (String, String, String, u16),
+    group: Group,
     test: &'a [u8],
     truth: &'a [u8],
 }
@@ -50,7 +53,7 @@ fn score(pairs: &[Pair], n: usize) -> Vec<(f64, f64)> {
 
 /// Means per group, summed in pair order (so the result does not depend on the threads).
 fn means(pairs: &[Pair], scores: &[(f64, f64)]) -> Vec<MetricRow> {
-    let mut acc: BTreeMap<&(String, String, String, u16), (f64, f64, u32)> = BTreeMap::new();
+    let mut acc: BTreeMap<&Group, (f64, f64, u32)> = BTreeMap::new();
     for (p, &(ps, ss)) in pairs.iter().zip(scores) {
         let e = acc.entry(&p.group).or_insert((0.0, 0.0, 0));
         e.0 += ps;

@@ -115,7 +115,10 @@ fn flat(t: &Tensor) -> Vec<f64> {
     t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
 }
 
-const CASES: &[([usize; 4], [usize; 2], [usize; 2], [usize; 2], [usize; 2])] = &[
+/// (x dims, kernel, stride, padding, dilation).
+type Case = ([usize; 4], [usize; 2], [usize; 2], [usize; 2], [usize; 2]);
+
+const CASES: &[Case] = &[
     // (x dims, kernel, stride, padding, dilation)
     ([2, 3, 12, 10], [5, 5], [2, 2], [2, 2], [1, 1]),
     ([1, 2, 9, 9], [3, 3], [1, 1], [2, 2], [2, 2]),
