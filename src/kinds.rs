@@ -3,11 +3,14 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::io::Write;
+use std::sync::{Arc, Mutex};
 
 use anyhow::{Context as _, Result};
 use engine::diag::{did_you_mean, suggest};
-use engine::{artifact, Artifact, Context, Form, NoProgress, Override, Port, Registry, Stage};
+use engine::{
+    artifact, Context, Form, NoProgress, OutputFile, OutputSink, Override, Port, Registry, Stage,
+};
 use serde_json::{json, Value};
 
 use crate::output::Stdout;
@@ -215,6 +218,7 @@ pub fn exec(
         Usage(format!("stage kind `{kind}`: {}", engine::load::improve_message(&e.to_string())))
     })?;
     let mut artifacts = BTreeMap::new();
+    let mut stored = Vec::new();
     for spec in inputs {
         let Some((port, file)) = spec.split_once('=') else {
             return Err(Usage(format!("`--input {spec}` must be written `PORT=FILE`")).into());
@@ -227,17 +231,28 @@ pub fn exec(
             ))
             .into());
         };
-        let bytes = std::fs::read(file).map_err(|e| Usage(format!("cannot read `{file}`: {e}")))?;
-        let a = artifact::decode(bytes, &p.ty).map_err(|e| {
+        let unreadable = |e: artifact::ArtifactError| {
             Usage(format!(
                 "input `{port}` (`{file}`): {}",
                 engine::exec::error_chain(&e).join(": ")
             ))
-        })?;
+        };
+        if p.ty.form == Form::Table && stage.streamed_inputs().contains(&p.name) {
+            // Read row group by row group while the stage runs.
+            let f = std::fs::File::open(file)
+                .map_err(|e| Usage(format!("cannot read `{file}`: {e}")))?;
+            let table = artifact::TableFile::open(f).map_err(unreadable)?;
+            table.check_type(&p.ty).map_err(unreadable)?;
+            stored.push((p.name.to_string(), table));
+            continue;
+        }
+        let bytes = std::fs::read(file).map_err(|e| Usage(format!("cannot read `{file}`: {e}")))?;
+        let a = artifact::decode(bytes, &p.ty).map_err(unreadable)?;
         artifacts.insert(port.to_string(), Arc::new(a));
     }
     for p in stage.inputs() {
-        if !p.optional && !p.variadic && !artifacts.contains_key(p.name) {
+        let given = artifacts.contains_key(p.name) || stored.iter().any(|(n, _)| n == p.name);
+        if !p.optional && !p.variadic && !given {
             return Err(Usage(format!(
                 "stage kind `{kind}` needs `--input {}=FILE` ({})",
                 p.name, p.ty.name
@@ -249,7 +264,12 @@ pub fn exec(
         .prefix("pipeline-exec-")
         .tempdir()
         .context("cannot create a scratch directory")?;
-    let ctx = Context::new(artifacts, seed, Arc::new(NoProgress), scratch.path().to_path_buf());
+    let sink = Arc::new(DirSink { dir: out_dir.to_path_buf(), done: Arc::default() });
+    let mut ctx = Context::new(artifacts, seed, Arc::new(NoProgress), scratch.path().to_path_buf())
+        .with_output_sink(Arc::clone(&sink) as Arc<dyn OutputSink>);
+    for (port, table) in stored {
+        ctx = ctx.with_stored_table(port, table);
+    }
     let outputs = match stage.run(&params, &ctx) {
         Ok(o) => o,
         Err(e) => {
@@ -264,25 +284,91 @@ pub fn exec(
         .with_context(|| format!("cannot create `{}`", out_dir.display()))?;
     let mut out = Stdout::default();
     for port in stage.outputs() {
-        let Some(a) = outputs.get(port.name) else { continue };
         let path: PathBuf = match port.ty.form {
             Form::Table => out_dir.join(format!("{}.parquet", port.name)),
             Form::File { extension } => out_dir.join(format!("{}.{extension}", port.name)),
         };
-        let bytes = match (a, artifact::encode(a, &port.ty)) {
-            (_, Ok(b)) => b,
-            (Artifact::Table(_) | Artifact::File(_), Err(e)) => {
-                eprintln!(
-                    "error: output `{}`: {}",
-                    port.name,
-                    engine::exec::error_chain(&e).join(": ")
-                );
-                return Ok(exit::STAGE_FAILED);
+        // A table is encoded straight into a temporary file beside its destination; one the
+        // stage wrote itself (`Context::table_writer`) is there already.
+        let tmp = match (outputs.get(port.name), sink.take(port.name)) {
+            (_, Some(tmp)) => tmp,
+            (Some(a), None) => {
+                let tmp = temp_in(out_dir)?;
+                match artifact::encode_into(a, &port.ty, std::io::BufWriter::new(tmp)) {
+                    Ok(w) => w.into_inner().map_err(|e| anyhow::anyhow!("cannot write `{}`: {}", path.display(), e.error()))?,
+                    Err(e) => {
+                        eprintln!(
+                            "error: output `{}`: {}",
+                            port.name,
+                            engine::exec::error_chain(&e).join(": ")
+                        );
+                        return Ok(exit::STAGE_FAILED);
+                    }
+                }
             }
+            (None, None) => continue,
         };
-        engine::exec::write_atomic(&path, &bytes)
+        tmp.as_file().sync_all().with_context(|| format!("cannot write `{}`", path.display()))?;
+        tmp.persist(&path)
+            .map_err(|e| e.error)
             .with_context(|| format!("cannot write `{}`", path.display()))?;
         out.line(&path.display().to_string());
     }
     Ok(exit::OK)
+}
+
+fn temp_in(dir: &Path) -> Result<tempfile::NamedTempFile> {
+    tempfile::Builder::new()
+        .prefix(".pipeline-")
+        .tempfile_in(dir)
+        .with_context(|| format!("cannot write into `{}`", dir.display()))
+}
+
+/// `exec`'s place for streamed outputs: temporary files in the output folder, renamed to
+/// `PORT.parquet` once the stage has succeeded.
+struct DirSink {
+    dir: PathBuf,
+    done: Arc<Mutex<BTreeMap<String, tempfile::NamedTempFile>>>,
+}
+
+impl DirSink {
+    fn take(&self, port: &str) -> Option<tempfile::NamedTempFile> {
+        self.done.lock().ok()?.remove(port)
+    }
+}
+
+impl OutputSink for DirSink {
+    fn create(&self, port: &str) -> std::io::Result<Box<dyn OutputFile>> {
+        std::fs::create_dir_all(&self.dir)?;
+        let file = tempfile::Builder::new().prefix(".pipeline-").tempfile_in(&self.dir)?;
+        Ok(Box::new(DirFile {
+            port: port.to_string(),
+            out: std::io::BufWriter::with_capacity(1 << 20, file),
+            done: Arc::clone(&self.done),
+        }))
+    }
+}
+
+struct DirFile {
+    port: String,
+    out: std::io::BufWriter<tempfile::NamedTempFile>,
+    done: Arc<Mutex<BTreeMap<String, tempfile::NamedTempFile>>>,
+}
+
+impl Write for DirFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.out.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+}
+
+impl OutputFile for DirFile {
+    fn finish(self: Box<Self>) -> std::io::Result<()> {
+        let DirFile { port, out, done } = *self;
+        let file = out.into_inner().map_err(|e| e.into_error())?;
+        done.lock().map_err(|_| std::io::Error::other("poisoned"))?.insert(port, file);
+        Ok(())
+    }
 }

@@ -12,15 +12,21 @@ use crate::CacheError;
 /// temporary file. A failed write leaves no temporary file behind (a killed one leaves it for
 /// the next exclusive `Cache::open`).
 pub(crate) fn write_atomic(tmp_dir: &Path, dest: &Path, bytes: &[u8]) -> Result<(), CacheError> {
-    let parent = dest.parent().expect("cache paths always have a parent folder");
-    let created = ensure_dir(parent)?;
     let mut tmp = tempfile::Builder::new()
         .prefix("w-")
         .tempfile_in(tmp_dir)
         .map_err(CacheError::io(tmp_dir))?;
     let tmp_path = tmp.path().to_owned();
     tmp.write_all(bytes).map_err(CacheError::io(&tmp_path))?;
-    tmp.as_file().sync_all().map_err(CacheError::io(&tmp_path))?;
+    persist(tmp, dest)
+}
+
+/// The second half of [`write_atomic`] for a temporary file in `tmp/` that is already
+/// written: flushes it to disk, renames it over `dest` and flushes the folder(s).
+pub(crate) fn persist(tmp: tempfile::NamedTempFile, dest: &Path) -> Result<(), CacheError> {
+    let parent = dest.parent().expect("cache paths always have a parent folder");
+    let created = ensure_dir(parent)?;
+    tmp.as_file().sync_all().map_err(CacheError::io(tmp.path()))?;
     tmp.persist(dest).map_err(|e| CacheError::Io { path: dest.to_owned(), source: e.error })?;
     sync_dir(parent)?;
     if created {

@@ -10,7 +10,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 /// Inputs at least this long are hashed with blake3's multithreaded `update_rayon`; below it the
 /// single-threaded path is faster (blake3's documentation puts the break-even near 128 KiB).
-const RAYON_THRESHOLD: usize = 128 * 1024;
+pub(crate) const RAYON_THRESHOLD: usize = 128 * 1024;
 
 /// A 32-byte blake3 digest.
 #[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]

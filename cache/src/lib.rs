@@ -52,6 +52,7 @@ mod error;
 mod lock;
 mod maintain;
 mod refs;
+mod stream;
 
 use std::fs::{self, File};
 use std::io::Read;
@@ -63,6 +64,7 @@ pub use entry::Entry;
 pub use error::CacheError;
 pub use lock::KeyLock;
 pub use maintain::{GcReport, VerifyReport};
+pub use stream::ObjectWriter;
 
 /// The newest layout version this build reads and writes.
 pub const LAYOUT_VERSION: u32 = 1;

@@ -490,3 +490,62 @@ fn concurrent_opens_of_a_fresh_cache_all_succeed() {
         assert!(tmp_files(&root).is_empty(), "{:?}", tmp_files(&root));
     }
 }
+
+#[test]
+fn streamed_objects_are_the_objects_put_whole() {
+    use std::io::{Read, Write};
+    let dir = tempfile::tempdir().unwrap();
+    let cache = Cache::open(dir.path()).unwrap();
+    let big: Vec<u8> = (0..3_000_017u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    for bytes in [&b""[..], b"hello", &big] {
+        // Written in uneven pieces, some larger than the writer's buffer.
+        let mut w = cache.object_writer().unwrap();
+        let mut rest = bytes;
+        for size in [1usize, 7, 1 << 20, 3 << 20].iter().cycle() {
+            if rest.is_empty() {
+                break;
+            }
+            let (head, tail) = rest.split_at((*size).min(rest.len()));
+            w.write_all(head).unwrap();
+            rest = tail;
+        }
+        assert_eq!(w.len(), bytes.len() as u64);
+        assert!(!tmp_files(cache.root()).is_empty(), "written to tmp/ first");
+        let d = w.commit().unwrap();
+        assert_eq!(d, digest_bytes(bytes));
+        assert_eq!(cache.get_object(&d).unwrap(), bytes);
+        let mut back = Vec::new();
+        cache.open_object(&d).unwrap().read_to_end(&mut back).unwrap();
+        assert_eq!(back, bytes);
+        // Committing an object that is already stored keeps it and leaves nothing behind.
+        let mut again = cache.object_writer().unwrap();
+        again.write_all(bytes).unwrap();
+        assert_eq!(again.commit().unwrap(), d);
+        assert!(tmp_files(cache.root()).is_empty(), "commits leave no temporary files");
+    }
+    // A writer dropped before its commit leaves neither an object nor a temporary file.
+    let mut w = cache.object_writer().unwrap();
+    w.write_all(b"never stored").unwrap();
+    drop(w);
+    assert!(tmp_files(cache.root()).is_empty());
+    assert!(!cache.has_object(&digest_bytes(b"never stored")));
+    assert!(cache.verify().unwrap().is_clean());
+}
+
+#[test]
+fn open_object_checks_the_content_like_get_object() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = Cache::open(dir.path()).unwrap();
+    let bytes: Vec<u8> = (0..2_500_000u32).map(|i| (i % 251) as u8).collect();
+    let d = cache.put_object(&bytes).unwrap();
+    flip_byte(&cache.object_path(&d), 2_000_000);
+    match cache.open_object(&d) {
+        Err(CacheError::Corrupt { digest, path }) => {
+            assert_eq!(digest, d);
+            assert_eq!(path, cache.object_path(&d));
+        }
+        other => panic!("expected corrupt, got {other:?}"),
+    }
+    assert!(!cache.has_object(&d), "the corrupt object is removed");
+    assert!(matches!(cache.open_object(&d), Err(CacheError::MissingObject { .. })));
+}

@@ -3,20 +3,39 @@
 //!
 //! The same table always gives the same bytes (so the same digest): compression is zstd at a
 //! fixed level, `created_by` is fixed, statistics and page indexes (which could differ between
-//! library versions) are off, and the row-group size is fixed. The artifact type's name and
-//! version are written into the Parquet key-value metadata (`pipeline.artifact`,
-//! `pipeline.artifact_version`); the batch's own schema metadata (for example `resolution`)
-//! is kept through Arrow's embedded schema and comes back unchanged.
+//! library versions) are off, and row groups end where the table's content says (after 64 Ki
+//! rows, or after the row at which the rows' values reach 16 MiB), not where a writer happened
+//! to hand over its batches: [`TableEncoder`] encodes a table pushed in any number of batches to
+//! the same bytes as [`table_to_parquet`] encodes it whole, one row group at a time (its
+//! columns encoded in parallel), so that a stage's memory grows with a row group, not with the
+//! table. The artifact type's name and version are written into the Parquet key-value metadata
+//! (`pipeline.artifact`, `pipeline.artifact_version`); the batch's own schema metadata (for
+//! example `resolution`) is kept through Arrow's embedded schema and comes back unchanged.
+//!
+//! Reading accepts what other tools write: every codec (snappy, gzip, LZ4 raw and
+//! Hadoop-framed, brotli, zstd, none), dictionary and plain pages, any number of row groups, and
+//! [`TableFile`] reads them one row group at a time. Layouts that only differ in their offsets
+//! or in how values are held come back as the plain types our tables use: `large_list` (and list
+//! views) as `list`, `large_utf8`/`utf8_view` as `utf8`, `large_binary`/`binary_view` as
+//! `binary`, dictionary-encoded columns as their values. Nullable columns stay as they are: the
+//! readers of each artifact refuse a null where they need a value, naming the column and row.
 
+use std::fs::File;
+use std::io::{Read, Write};
 use std::sync::Arc;
 
-use arrow::datatypes::Schema;
-use arrow::record_batch::RecordBatch;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use parquet::arrow::ArrowWriter;
+use arrow::array::{Array, ArrayRef, AsArray, OffsetSizeTrait, RecordBatch};
+use arrow::datatypes::{DataType, Field, FieldRef, Schema, SchemaRef};
+use bytes::Bytes;
+use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::arrow_writer::{compute_leaves, ArrowRowGroupWriterFactory};
+use parquet::arrow::{ArrowWriter, ProjectionMask};
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties, WriterVersion};
+use parquet::file::reader::{ChunkReader, Length};
+use parquet::file::writer::SerializedFileWriter;
+use rayon::prelude::*;
 
 use crate::stage::{Artifact, ArtifactType, Form};
 
@@ -27,7 +46,12 @@ pub const VERSION_KEY: &str = "pipeline.artifact_version";
 /// The `created_by` of every Parquet file (fixed: it must not change the bytes between builds).
 pub const CREATED_BY: &str = "pipeline";
 const ZSTD_LEVEL: i32 = 3;
-const ROW_GROUP_ROWS: usize = 65536;
+/// A row group ends after this many rows…
+pub const ROW_GROUP_ROWS: usize = 65536;
+/// …or after the row at which the values of its rows reach this many bytes (as Arrow holds
+/// them, see [`row_sizes`]). Tables below both limits are one row group, as before this limit
+/// existed, and keep their bytes.
+pub const ROW_GROUP_BYTES: u64 = 16 << 20;
 
 /// Why an artifact could not be encoded or decoded.
 #[derive(Debug, thiserror::Error)]
@@ -44,6 +68,10 @@ pub enum ArtifactError {
     WrongType { expected: String, found: String },
     #[error("cannot write csv (csv holds only flat columns)")]
     Csv(#[source] arrow::error::ArrowError),
+    #[error("a batch with columns {found} does not fit the table's columns {expected} (this is a bug in the stage kind)")]
+    WrongBatch { expected: String, found: String },
+    #[error("cannot write the table")]
+    Io(#[source] std::io::Error),
 }
 
 fn form_name(a: &Artifact) -> &'static str {
@@ -55,9 +83,29 @@ fn form_name(a: &Artifact) -> &'static str {
 
 /// The bytes stored for `artifact` as type `ty`.
 pub fn encode(artifact: &Artifact, ty: &ArtifactType) -> Result<Vec<u8>, ArtifactError> {
+    let mut out = Vec::new();
+    encode_into(artifact, ty, &mut out)?;
+    Ok(out)
+}
+
+/// Writes the bytes stored for `artifact` as type `ty` to `out` (a table is encoded row group
+/// by row group, without the whole file in memory).
+pub fn encode_into<W: Write + Send>(
+    artifact: &Artifact,
+    ty: &ArtifactType,
+    out: W,
+) -> Result<W, ArtifactError> {
     match (artifact, ty.form) {
-        (Artifact::Table(batch), Form::Table) => table_to_parquet(batch, ty),
-        (Artifact::File(bytes), Form::File { .. }) => Ok(bytes.clone()),
+        (Artifact::Table(batch), Form::Table) => {
+            let mut encoder = TableEncoder::new(out, batch.schema(), ty)?;
+            encoder.write(batch)?;
+            encoder.finish()
+        }
+        (Artifact::File(bytes), Form::File { .. }) => {
+            let mut out = out;
+            out.write_all(bytes).map_err(ArtifactError::Io)?;
+            Ok(out)
+        }
         (a, Form::Table) => {
             Err(ArtifactError::WrongForm { expected: "a table", got: form_name(a) })
         }
@@ -72,13 +120,9 @@ pub fn decode(bytes: Vec<u8>, ty: &ArtifactType) -> Result<Artifact, ArtifactErr
     match ty.form {
         Form::File { .. } => Ok(Artifact::File(bytes)),
         Form::Table => {
-            let (batch, found) = parquet_to_table(bytes)?;
-            match found {
-                Some(name) if name != ty.name => {
-                    Err(ArtifactError::WrongType { expected: ty.name.to_string(), found: name })
-                }
-                _ => Ok(Artifact::Table(batch)),
-            }
+            let table = TableFile::from_bytes(bytes)?;
+            table.check_type(ty)?;
+            Ok(Artifact::Table(table.read_all()?))
         }
     }
 }
@@ -103,32 +147,518 @@ pub fn writer_properties(ty: &ArtifactType) -> WriterProperties {
 
 /// Parquet bytes of `batch`, tagged as `ty`.
 pub fn table_to_parquet(batch: &RecordBatch, ty: &ArtifactType) -> Result<Vec<u8>, ArtifactError> {
-    let mut out = Vec::new();
-    let mut writer = ArrowWriter::try_new(&mut out, batch.schema(), Some(writer_properties(ty)))
-        .map_err(ArtifactError::Write)?;
-    writer.write(batch).map_err(ArtifactError::Write)?;
-    writer.close().map_err(ArtifactError::Write)?;
-    Ok(out)
+    let mut encoder = TableEncoder::new(Vec::new(), batch.schema(), ty)?;
+    encoder.write(batch)?;
+    encoder.finish()
+}
+
+/// Encodes a table pushed batch by batch into Parquet on `W`, one row group at a time: the rows
+/// of a row group are kept (as the caller's Arrow buffers) until the group is complete, then its
+/// columns are encoded in parallel and written out. Where the groups end depends only on the
+/// rows (see [`ROW_GROUP_BYTES`]), and each group's columns are encoded from one batch holding
+/// exactly its rows, so the bytes do not depend on how the table was cut into batches nor on
+/// the thread count.
+pub struct TableEncoder<W: Write + Send> {
+    file: SerializedFileWriter<W>,
+    factory: ArrowRowGroupWriterFactory,
+    schema: SchemaRef,
+    pending: Vec<RecordBatch>,
+    pending_rows: usize,
+    pending_bytes: u64,
+    row_groups: usize,
+}
+
+impl<W: Write + Send> TableEncoder<W> {
+    /// An encoder of a table with `schema` (its metadata included), tagged as `ty`.
+    pub fn new(out: W, schema: SchemaRef, ty: &ArtifactType) -> Result<Self, ArtifactError> {
+        let writer = ArrowWriter::try_new(out, Arc::clone(&schema), Some(writer_properties(ty)))
+            .map_err(ArtifactError::Write)?;
+        let (file, factory) = writer.into_serialized_writer().map_err(ArtifactError::Write)?;
+        Ok(Self {
+            file,
+            factory,
+            schema,
+            pending: Vec::new(),
+            pending_rows: 0,
+            pending_bytes: 0,
+            row_groups: 0,
+        })
+    }
+
+    /// The table's schema.
+    pub fn schema(&self) -> &SchemaRef {
+        &self.schema
+    }
+
+    /// Appends the rows of `batch`, whose columns must be the table's (names, types,
+    /// nullability; its schema metadata is not looked at).
+    pub fn write(&mut self, batch: &RecordBatch) -> Result<(), ArtifactError> {
+        if batch.schema().fields() != self.schema.fields() {
+            return Err(ArtifactError::WrongBatch {
+                expected: describe(self.schema.fields()),
+                found: describe(batch.schema().fields()),
+            });
+        }
+        let rows = batch.num_rows();
+        let mut start = 0;
+        for (row, size) in row_sizes(batch).into_iter().enumerate() {
+            self.pending_rows += 1;
+            self.pending_bytes += size;
+            if self.pending_rows >= ROW_GROUP_ROWS || self.pending_bytes >= ROW_GROUP_BYTES {
+                self.pending.push(batch.slice(start, row + 1 - start));
+                start = row + 1;
+                self.flush_group()?;
+            }
+        }
+        if start < rows {
+            self.pending.push(batch.slice(start, rows - start));
+        }
+        Ok(())
+    }
+
+    /// Writes the last row group and the footer; returns the output.
+    pub fn finish(mut self) -> Result<W, ArtifactError> {
+        if self.pending_rows > 0 {
+            self.flush_group()?;
+        }
+        self.file.into_inner().map_err(ArtifactError::Write)
+    }
+
+    fn flush_group(&mut self) -> Result<(), ArtifactError> {
+        let group = if self.pending.len() == 1 {
+            self.pending.pop().unwrap_or_else(|| RecordBatch::new_empty(Arc::clone(&self.schema)))
+        } else {
+            arrow::compute::concat_batches(&self.schema, &self.pending)
+                .map_err(ArtifactError::Arrow)?
+        };
+        self.pending.clear();
+        self.pending_rows = 0;
+        self.pending_bytes = 0;
+        // The leaves of every column, then every leaf's column chunk, in parallel; appended in
+        // column order, exactly as `ArrowWriter` does it on one thread.
+        let leaves: Vec<_> = self
+            .schema
+            .fields()
+            .par_iter()
+            .zip(group.columns().par_iter())
+            .map(|(field, column)| compute_leaves(field, column))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(ArtifactError::Write)?
+            .into_iter()
+            .flatten()
+            .collect();
+        let writers =
+            self.factory.create_column_writers(self.row_groups).map_err(ArtifactError::Write)?;
+        let chunks = writers
+            .into_par_iter()
+            .zip(leaves.into_par_iter())
+            .map(|(mut writer, leaf)| {
+                writer.write(&leaf)?;
+                writer.close()
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(ArtifactError::Write)?;
+        drop(group);
+        let mut row_group = self.file.next_row_group().map_err(ArtifactError::Write)?;
+        for chunk in chunks {
+            chunk.append_to_row_group(&mut row_group).map_err(ArtifactError::Write)?;
+        }
+        row_group.close().map_err(ArtifactError::Write)?;
+        self.row_groups += 1;
+        Ok(())
+    }
+}
+
+fn describe(fields: &arrow::datatypes::Fields) -> String {
+    let names: Vec<String> = fields
+        .iter()
+        .map(|f| {
+            let null = if f.is_nullable() { " (nullable)" } else { "" };
+            format!("{}: {}{null}", f.name(), f.data_type())
+        })
+        .collect();
+    format!("[{}]", names.join(", "))
+}
+
+/// The size of each row of `batch`: the bytes its values take in Arrow buffers (strings and
+/// lists by their lengths, fixed-width values by their width, nulls nothing). Depends only on
+/// the table's content, so row groups do too.
+pub fn row_sizes(batch: &RecordBatch) -> Vec<u64> {
+    let mut sizes = vec![0u64; batch.num_rows()];
+    for column in batch.columns() {
+        add_sizes(column.as_ref(), &mut sizes);
+    }
+    sizes
+}
+
+/// Bytes of one value of a type whose values all have the same size.
+fn fixed_width(dt: &DataType) -> Option<u64> {
+    match dt {
+        DataType::Boolean => Some(1),
+        DataType::FixedSizeBinary(w) => u64::try_from(*w).ok(),
+        DataType::FixedSizeList(f, n) => {
+            fixed_width(f.data_type()).map(|w| w * u64::try_from(*n).unwrap_or(0))
+        }
+        dt => dt.primitive_width().map(|w| w as u64),
+    }
+}
+
+fn add_sizes(array: &dyn Array, sizes: &mut [u64]) {
+    let valid = |i: usize| !array.is_null(i);
+    if let Some(w) = fixed_width(array.data_type()) {
+        for (i, s) in sizes.iter_mut().enumerate() {
+            if valid(i) {
+                *s += w;
+            }
+        }
+        return;
+    }
+    match array.data_type() {
+        DataType::List(_) => {
+            let list = array.as_list::<i32>();
+            add_list(list.value_offsets(), list.values(), array, sizes);
+        }
+        DataType::LargeList(_) => {
+            let list = array.as_list::<i64>();
+            add_list(list.value_offsets(), list.values(), array, sizes);
+        }
+        DataType::Utf8 => add_lengths(array.as_string::<i32>().value_offsets(), array, sizes),
+        DataType::LargeUtf8 => add_lengths(array.as_string::<i64>().value_offsets(), array, sizes),
+        DataType::Binary => add_lengths(array.as_binary::<i32>().value_offsets(), array, sizes),
+        DataType::LargeBinary => {
+            add_lengths(array.as_binary::<i64>().value_offsets(), array, sizes)
+        }
+        DataType::FixedSizeList(_, n) => {
+            let n = usize::try_from(*n).unwrap_or(0);
+            let values = array.as_fixed_size_list().values();
+            let mut inner = vec![0u64; values.len()];
+            add_sizes(values.as_ref(), &mut inner);
+            for (i, s) in sizes.iter_mut().enumerate() {
+                if valid(i) {
+                    *s += inner[i * n..(i + 1) * n].iter().sum::<u64>();
+                }
+            }
+        }
+        DataType::Struct(_) => {
+            for child in array.as_struct().columns() {
+                add_sizes(child.as_ref(), sizes);
+            }
+        }
+        _ => {
+            for (i, s) in sizes.iter_mut().enumerate() {
+                if valid(i) {
+                    *s += 8;
+                }
+            }
+        }
+    }
+}
+
+fn add_lengths<O: OffsetSizeTrait>(offsets: &[O], array: &dyn Array, sizes: &mut [u64]) {
+    for (i, s) in sizes.iter_mut().enumerate() {
+        if !array.is_null(i) {
+            *s += (offsets[i + 1] - offsets[i]).as_usize() as u64;
+        }
+    }
+}
+
+fn add_list<O: OffsetSizeTrait>(
+    offsets: &[O],
+    values: &ArrayRef,
+    array: &dyn Array,
+    sizes: &mut [u64],
+) {
+    if let Some(w) = fixed_width(values.data_type()) {
+        for (i, s) in sizes.iter_mut().enumerate() {
+            if !array.is_null(i) {
+                *s += (offsets[i + 1] - offsets[i]).as_usize() as u64 * w;
+            }
+        }
+        return;
+    }
+    let lo = offsets.first().map_or(0, |o| o.as_usize());
+    let hi = offsets.last().map_or(0, |o| o.as_usize());
+    let mut inner = vec![0u64; hi - lo];
+    add_sizes(values.slice(lo, hi - lo).as_ref(), &mut inner);
+    for (i, s) in sizes.iter_mut().enumerate() {
+        if !array.is_null(i) {
+            let (a, b) = (offsets[i].as_usize() - lo, offsets[i + 1].as_usize() - lo);
+            *s += inner[a..b].iter().sum::<u64>();
+        }
+    }
+}
+
+/// A Parquet table read one row group at a time (or whole), from a file or from bytes. The
+/// footer is read when it is opened; columns are decoded in parallel.
+pub struct TableFile {
+    source: Source,
+    metadata: ArrowReaderMetadata,
+    schema: SchemaRef,
+    found: Option<String>,
+}
+
+impl std::fmt::Debug for TableFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TableFile")
+            .field("rows", &self.num_rows())
+            .field("row_groups", &self.num_row_groups())
+            .field("type", &self.found)
+            .finish()
+    }
+}
+
+impl TableFile {
+    /// Opens the Parquet file `file` (read with positional reads, so that columns decode in
+    /// parallel).
+    pub fn open(file: File) -> Result<Self, ArtifactError> {
+        Self::new(Source::File(PosFile::new(file)))
+    }
+
+    /// The Parquet table in `bytes`.
+    pub fn from_bytes(bytes: Vec<u8>) -> Result<Self, ArtifactError> {
+        Self::new(Source::Bytes(Bytes::from(bytes)))
+    }
+
+    fn new(source: Source) -> Result<Self, ArtifactError> {
+        let metadata = ArrowReaderMetadata::load(&source, ArrowReaderOptions::new())
+            .map_err(ArtifactError::Read)?;
+        let mut kv = metadata.schema().metadata().clone();
+        let found = kv.remove(TYPE_KEY);
+        kv.remove(VERSION_KEY);
+        let fields: Vec<FieldRef> =
+            metadata.schema().fields().iter().map(canonical_field).collect();
+        let schema = Arc::new(Schema::new_with_metadata(fields, kv));
+        Ok(Self { source, metadata, schema, found })
+    }
+
+    /// The artifact type name the table is tagged with, if any (tables from other tools have
+    /// none).
+    pub fn type_name(&self) -> Option<&str> {
+        self.found.as_deref()
+    }
+
+    /// Refuses a table tagged as another artifact type than `ty`.
+    pub fn check_type(&self, ty: &ArtifactType) -> Result<(), ArtifactError> {
+        match &self.found {
+            Some(name) if name != ty.name => {
+                Err(ArtifactError::WrongType { expected: ty.name.to_string(), found: name.clone() })
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// The schema of the batches read: the plain types (see the module docs) and the table's
+    /// own metadata, without the type tags.
+    pub fn schema(&self) -> &SchemaRef {
+        &self.schema
+    }
+
+    /// The Parquet footer (codecs, row groups, key-value metadata).
+    pub fn parquet_metadata(&self) -> &parquet::file::metadata::ParquetMetaData {
+        self.metadata.metadata()
+    }
+
+    pub fn num_rows(&self) -> usize {
+        usize::try_from(self.metadata.metadata().file_metadata().num_rows()).unwrap_or(0)
+    }
+
+    pub fn num_row_groups(&self) -> usize {
+        self.metadata.metadata().num_row_groups()
+    }
+
+    /// The rows of row group `index`.
+    pub fn row_group(&self, index: usize) -> Result<RecordBatch, ArtifactError> {
+        let rows = self.metadata.metadata().row_group(index).num_rows();
+        self.read(Some(index), usize::try_from(rows).unwrap_or(0))
+    }
+
+    /// Every row, in one batch.
+    pub fn read_all(&self) -> Result<RecordBatch, ArtifactError> {
+        self.read(None, self.num_rows())
+    }
+
+    /// The rows of one row group (or all), each top-level column decoded on its own task.
+    fn read(&self, group: Option<usize>, rows: usize) -> Result<RecordBatch, ArtifactError> {
+        let count = self.schema.fields().len();
+        let columns = (0..count)
+            .into_par_iter()
+            .map(|c| self.read_column(group, rows, c))
+            .collect::<Result<Vec<_>, _>>()?;
+        RecordBatch::try_new_with_options(
+            Arc::clone(&self.schema),
+            columns,
+            &arrow::array::RecordBatchOptions::new().with_row_count(Some(rows)),
+        )
+        .map_err(ArtifactError::Arrow)
+    }
+
+    fn read_column(
+        &self,
+        group: Option<usize>,
+        rows: usize,
+        column: usize,
+    ) -> Result<ArrayRef, ArtifactError> {
+        let builder = ParquetRecordBatchReaderBuilder::new_with_metadata(
+            self.source.clone(),
+            self.metadata.clone(),
+        );
+        let mask = ProjectionMask::roots(builder.parquet_schema(), [column]);
+        let mut builder = builder.with_projection(mask).with_batch_size(rows.max(1));
+        if let Some(g) = group {
+            builder = builder.with_row_groups(vec![g]);
+        }
+        let reader = builder.build().map_err(ArtifactError::Read)?;
+        let mut parts = Vec::new();
+        for batch in reader {
+            parts.push(Arc::clone(batch.map_err(ArtifactError::Arrow)?.column(0)));
+        }
+        let array = match parts.as_slice() {
+            [] => arrow::array::new_empty_array(self.metadata.schema().field(column).data_type()),
+            [one] => Arc::clone(one),
+            _ => {
+                let refs: Vec<&dyn Array> = parts.iter().map(|a| a.as_ref()).collect();
+                arrow::compute::concat(&refs).map_err(ArtifactError::Arrow)?
+            }
+        };
+        let want = self.schema.field(column).data_type();
+        if array.data_type() == want {
+            Ok(array)
+        } else {
+            arrow::compute::cast(&array, want).map_err(ArtifactError::Arrow)
+        }
+    }
+}
+
+/// The plain type for values of `dt` (see the module docs).
+fn canonical_type(dt: &DataType) -> DataType {
+    match dt {
+        DataType::List(f) | DataType::LargeList(f) | DataType::ListView(f)
+        | DataType::LargeListView(f) => DataType::List(canonical_field(f)),
+        DataType::FixedSizeList(f, n) => DataType::FixedSizeList(canonical_field(f), *n),
+        DataType::LargeUtf8 | DataType::Utf8View => DataType::Utf8,
+        DataType::LargeBinary | DataType::BinaryView => DataType::Binary,
+        DataType::Dictionary(_, values) => canonical_type(values),
+        DataType::Struct(fields) => DataType::Struct(fields.iter().map(canonical_field).collect()),
+        other => other.clone(),
+    }
+}
+
+fn canonical_field(f: &FieldRef) -> FieldRef {
+    let ty = canonical_type(f.data_type());
+    if &ty == f.data_type() {
+        Arc::clone(f)
+    } else {
+        Arc::new(Field::clone(f).with_data_type(ty))
+    }
+}
+
+/// Where a [`TableFile`] reads from.
+#[derive(Clone)]
+enum Source {
+    File(PosFile),
+    Bytes(Bytes),
+}
+
+/// A file read at explicit offsets (`pread`), so that readers on several threads never share a
+/// file position (a `File`'s clones do).
+#[derive(Clone)]
+struct PosFile {
+    file: Arc<File>,
+    len: u64,
+}
+
+impl PosFile {
+    fn new(file: File) -> Self {
+        let len = file.metadata().map(|m| m.len()).unwrap_or(0);
+        Self { file: Arc::new(file), len }
+    }
+
+    fn read_at(&self, buf: &mut [u8], offset: u64) -> std::io::Result<usize> {
+        #[cfg(unix)]
+        {
+            std::os::unix::fs::FileExt::read_at(self.file.as_ref(), buf, offset)
+        }
+        #[cfg(windows)]
+        {
+            std::os::windows::fs::FileExt::seek_read(self.file.as_ref(), buf, offset)
+        }
+    }
+}
+
+/// A reader of a [`PosFile`] from some offset on.
+struct PosRead {
+    file: PosFile,
+    at: u64,
+}
+
+impl Read for PosRead {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.file.read_at(buf, self.at)?;
+        self.at += n as u64;
+        Ok(n)
+    }
+}
+
+/// What [`Source::get_read`] returns.
+enum SourceRead {
+    File(PosRead),
+    Bytes(bytes::buf::Reader<Bytes>),
+}
+
+impl Read for SourceRead {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        match self {
+            SourceRead::File(r) => r.read(buf),
+            SourceRead::Bytes(r) => r.read(buf),
+        }
+    }
+}
+
+impl Length for Source {
+    fn len(&self) -> u64 {
+        match self {
+            Source::File(f) => f.len,
+            Source::Bytes(b) => b.len() as u64,
+        }
+    }
+}
+
+impl ChunkReader for Source {
+    type T = SourceRead;
+
+    fn get_read(&self, start: u64) -> parquet::errors::Result<SourceRead> {
+        match self {
+            Source::File(f) => Ok(SourceRead::File(PosRead { file: f.clone(), at: start })),
+            Source::Bytes(b) => b.get_read(start).map(SourceRead::Bytes),
+        }
+    }
+
+    fn get_bytes(&self, start: u64, length: usize) -> parquet::errors::Result<Bytes> {
+        match self {
+            Source::File(f) => {
+                let mut buf = vec![0u8; length];
+                let mut filled = 0;
+                while filled < length {
+                    let n = f.read_at(&mut buf[filled..], start + filled as u64)?;
+                    if n == 0 {
+                        return Err(parquet::errors::ParquetError::EOF(format!(
+                            "expected {length} bytes at offset {start}, the file ends after {filled}"
+                        )));
+                    }
+                    filled += n;
+                }
+                Ok(Bytes::from(buf))
+            }
+            Source::Bytes(b) => b.get_bytes(start, length),
+        }
+    }
 }
 
 /// The table in Parquet `bytes` (all row groups in one batch) and the artifact type name it is
 /// tagged with, if any. The schema metadata is the batch's own, without the type tags.
 pub fn parquet_to_table(bytes: Vec<u8>) -> Result<(RecordBatch, Option<String>), ArtifactError> {
-    let builder = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes))
-        .map_err(ArtifactError::Read)?;
-    let mut metadata = builder.schema().metadata().clone();
-    let found = metadata.remove(TYPE_KEY);
-    metadata.remove(VERSION_KEY);
-    let schema = Arc::new(Schema::new_with_metadata(builder.schema().fields().clone(), metadata));
-    let rows = usize::try_from(builder.metadata().file_metadata().num_rows()).unwrap_or(0);
-    let reader = builder.with_batch_size(rows.max(1)).build().map_err(ArtifactError::Read)?;
-    let mut batches = Vec::new();
-    for batch in reader {
-        batches.push(batch.map_err(ArtifactError::Arrow)?);
-    }
-    let batch = arrow::compute::concat_batches(&schema, &batches).map_err(ArtifactError::Arrow)?;
-    let batch = batch.with_schema(schema).map_err(ArtifactError::Arrow)?;
-    Ok((batch, found))
+    let table = TableFile::from_bytes(bytes)?;
+    Ok((table.read_all()?, table.found.clone()))
 }
 
 /// One member's axis values (axis name → tag), as gathered inputs carry them.
@@ -240,7 +770,7 @@ pub fn table_to_csv(batch: &RecordBatch) -> Result<Vec<u8>, ArtifactError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use arrow::array::{Array, Float64Array, ListArray, UInt32Array};
+    use arrow::array::{Float64Array, ListArray, UInt32Array};
     use arrow::datatypes::{DataType, Field, Float64Type};
     use std::collections::HashMap;
 
@@ -321,6 +851,170 @@ mod tests {
     fn garbage_is_an_error_not_a_panic() {
         assert!(parquet_to_table(b"PAR1 not really".to_vec()).is_err());
         assert!(parquet_to_table(Vec::new()).is_err());
+    }
+
+    /// What the writer did before row groups were cut by size, for tables below that size:
+    /// one `ArrowWriter` fed the whole table.
+    fn plain_arrow_writer(batch: &RecordBatch) -> Vec<u8> {
+        let mut out = Vec::new();
+        let mut w = ArrowWriter::try_new(&mut out, batch.schema(), Some(writer_properties(&T)))
+            .unwrap();
+        w.write(batch).unwrap();
+        w.close().unwrap();
+        out
+    }
+
+    /// `rows` lists of `len(i)` float triples plus an id: a meshes-like table.
+    fn triples_table(rows: usize, len: impl Fn(usize) -> usize) -> RecordBatch {
+        use arrow::array::{FixedSizeListArray, Float32Array};
+        use arrow::buffer::OffsetBuffer;
+        let lengths: Vec<usize> = (0..rows).map(&len).collect();
+        let total: usize = lengths.iter().sum();
+        let values = Float32Array::from_iter_values(
+            (0..total * 3).map(|i| ((i as u64).wrapping_mul(2_654_435_761) % 10_007) as f32 / 7.0),
+        );
+        let item = Arc::new(Field::new_list_field(DataType::Float32, false));
+        let triples = FixedSizeListArray::try_new(item, 3, Arc::new(values), None).unwrap();
+        let field = Arc::new(Field::new_list_field(triples.data_type().clone(), false));
+        let list =
+            ListArray::try_new(field, OffsetBuffer::from_lengths(lengths), Arc::new(triples), None)
+                .unwrap();
+        let schema = Schema::new(vec![
+            Field::new("id", DataType::UInt32, false),
+            Field::new("vertices", list.data_type().clone(), false),
+        ])
+        .with_metadata(HashMap::from([("resolution".to_string(), "32".to_string())]));
+        RecordBatch::try_new(
+            Arc::new(schema),
+            vec![Arc::new(UInt32Array::from_iter_values(0..rows as u32)), Arc::new(list)],
+        )
+        .unwrap()
+    }
+
+    fn encode_in_batches(batch: &RecordBatch, sizes: &[usize]) -> Vec<u8> {
+        let mut encoder = TableEncoder::new(Vec::new(), batch.schema(), &T).unwrap();
+        let mut at = 0;
+        for size in sizes.iter().cycle() {
+            if at >= batch.num_rows() {
+                break;
+            }
+            let n = (*size).min(batch.num_rows() - at);
+            encoder.write(&batch.slice(at, n)).unwrap();
+            at += n;
+        }
+        encoder.finish().unwrap()
+    }
+
+    #[test]
+    fn tables_below_the_row_group_size_keep_their_bytes() {
+        // One group, several groups by row count, and an empty table: the bytes a plain
+        // `ArrowWriter` gave, so the digests of existing artifacts do not change.
+        let flat = RecordBatch::try_new(
+            Arc::new(Schema::new(vec![Field::new("x", DataType::UInt32, false)])),
+            vec![Arc::new(UInt32Array::from_iter_values((0..150_000u32).map(|i| i % 1000)))],
+        )
+        .unwrap();
+        for batch in [table(), flat.clone(), table().slice(0, 0), triples_table(300, |i| i % 50)] {
+            assert_eq!(table_to_parquet(&batch, &T).unwrap(), plain_arrow_writer(&batch));
+        }
+        let file = TableFile::from_bytes(table_to_parquet(&flat, &T).unwrap()).unwrap();
+        assert_eq!(file.num_row_groups(), 3);
+    }
+
+    #[test]
+    fn streamed_batches_give_the_bytes_of_the_whole_table() {
+        // About 27 MB of triples: two row groups by size.
+        let batch = triples_table(900, |i| 2000 + (i * 37) % 1500);
+        assert!(row_sizes(&batch).iter().sum::<u64>() > ROW_GROUP_BYTES);
+        let whole = table_to_parquet(&batch, &T).unwrap();
+        for sizes in [&[1usize][..], &[7, 1, 300], &[64], &[899, 1]] {
+            assert_eq!(encode_in_batches(&batch, sizes), whole, "batches of {sizes:?}");
+        }
+        let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+        assert_eq!(pool(1).install(|| table_to_parquet(&batch, &T).unwrap()), whole);
+        assert_eq!(pool(2).install(|| encode_in_batches(&batch, &[13])), whole);
+
+        // Row groups end at the row where the sizes reach the limit; each reads back alone.
+        let file = TableFile::from_bytes(whole).unwrap();
+        assert_eq!(file.num_row_groups(), 2);
+        let sizes = row_sizes(&batch);
+        let mut acc = 0;
+        let first = sizes.iter().position(|s| {
+            acc += s;
+            acc >= ROW_GROUP_BYTES
+        });
+        let first = first.unwrap() + 1;
+        let a = file.row_group(0).unwrap();
+        let b = file.row_group(1).unwrap();
+        assert_eq!(a.num_rows(), first);
+        assert_eq!(a, batch.slice(0, first).with_schema(file.schema().clone()).unwrap());
+        assert_eq!(b.num_rows(), 900 - first);
+        assert_eq!(file.read_all().unwrap(), batch.clone().with_schema(file.schema().clone()).unwrap());
+        assert_eq!(file.schema().metadata().get("resolution").map(String::as_str), Some("32"));
+    }
+
+    #[test]
+    fn batches_of_other_columns_are_refused() {
+        let mut encoder = TableEncoder::new(Vec::new(), table().schema(), &T).unwrap();
+        let err = encoder.write(&table().project(&[0, 1]).unwrap()).unwrap_err();
+        assert!(matches!(err, ArtifactError::WrongBatch { .. }), "{err}");
+        assert!(err.to_string().contains("score: Float64"), "{err}");
+    }
+
+    #[test]
+    fn large_and_view_layouts_read_as_plain_ones() {
+        use arrow::array::{LargeListArray, LargeStringArray, StringViewArray};
+        let plain = table();
+        let list = plain.column(2).as_list::<i32>();
+        let large = LargeListArray::try_new(
+            Arc::new(Field::new_list_field(DataType::Float64, true)),
+            arrow::buffer::OffsetBuffer::new(
+                list.offsets().iter().map(|&o| o as i64).collect::<Vec<_>>().into(),
+            ),
+            Arc::clone(list.values()),
+            list.nulls().cloned(),
+        )
+        .unwrap();
+        let names = ["a", "bb", "ccc"];
+        let foreign = RecordBatch::try_new(
+            Arc::new(Schema::new(vec![
+                Field::new("detail", large.data_type().clone(), true),
+                Field::new("big", DataType::LargeUtf8, false),
+                Field::new("view", DataType::Utf8View, false),
+            ])),
+            vec![
+                Arc::new(large),
+                Arc::new(LargeStringArray::from_iter_values(names)),
+                Arc::new(StringViewArray::from_iter_values(names)),
+            ],
+        )
+        .unwrap();
+        let file = TableFile::from_bytes(plain_arrow_writer(&foreign)).unwrap();
+        let back = file.read_all().unwrap();
+        assert_eq!(back.schema().field(0).data_type(), plain.schema().field(2).data_type());
+        assert_eq!(back.column(0).as_ref(), plain.column(2).as_ref());
+        for c in [1, 2] {
+            assert_eq!(back.schema().field(c).data_type(), &DataType::Utf8);
+            let text = back.column(c).as_string::<i32>();
+            assert_eq!(text.iter().flatten().collect::<Vec<_>>(), names);
+        }
+        assert_eq!(file.type_name(), Some("scores"));
+    }
+
+    #[test]
+    fn files_read_like_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.parquet");
+        let batch = triples_table(500, |i| 3000 + i);
+        let bytes = table_to_parquet(&batch, &T).unwrap();
+        std::fs::write(&path, &bytes).unwrap();
+        let from_file = TableFile::open(File::open(&path).unwrap()).unwrap();
+        let from_bytes = TableFile::from_bytes(bytes).unwrap();
+        assert!(from_file.num_row_groups() > 1);
+        for g in 0..from_file.num_row_groups() {
+            assert_eq!(from_file.row_group(g).unwrap(), from_bytes.row_group(g).unwrap());
+        }
+        assert_eq!(from_file.read_all().unwrap(), from_bytes.read_all().unwrap());
     }
 
     #[test]

@@ -21,13 +21,13 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use arrow::record_batch::RecordBatch;
-use cache::{Cache, CacheError, Digest, Entry};
+use cache::{Cache, CacheError, Digest, Entry, ObjectWriter};
 
 use crate::artifact;
 use crate::event::{Event, Status, SummaryStage};
 use crate::fresh::{key_document, ref_name};
 use crate::plan::Plan;
-use crate::stage::{Artifact, Context, ProgressSink, ResumeStore};
+use crate::stage::{Artifact, Context, Form, OutputFile, OutputSink, ProgressSink, ResumeStore};
 
 /// How to run.
 #[derive(Clone, Debug, Default)]
@@ -443,6 +443,7 @@ fn run_one(
         };
 
         let mut artifacts = BTreeMap::new();
+        let mut stored = Vec::new();
         let mut gathered: BTreeMap<&str, Vec<(&artifact::Tags, RecordBatch)>> = BTreeMap::new();
         for slot in plan.input_slots(i) {
             let (port, src) = (slot.port, slot.source);
@@ -451,22 +452,40 @@ fn run_one(
                     "input `{port}` has no digest: this is a bug in pipeline"
                 )]));
             };
-            let bytes = match cache.get_object(&digest) {
-                Ok(b) => b,
-                Err(CacheError::Corrupt { digest, path })
-                | Err(CacheError::MissingObject { digest, path }) => {
-                    return Ok(Outcome::BadInput {
-                        producer: src.stage,
-                        digest,
-                        path: path.display().to_string(),
-                    })
-                }
-                Err(e) => return Err(e),
-            };
             let Some(ty) = plan.output_type(src.stage, &src.port) else {
                 return Ok(failed(vec![format!(
                     "input `{port}` has no type: this is a bug in pipeline"
                 )]));
+            };
+            let bad_input = |e: CacheError| match e {
+                CacheError::Corrupt { digest, path } | CacheError::MissingObject { digest, path } => {
+                    Ok(Outcome::BadInput { producer: src.stage, digest, path: path.display().to_string() })
+                }
+                e => Err(e),
+            };
+            let undecodable = |e: artifact::ArtifactError| {
+                let mut chain = vec![format!("input `{port}` (object {digest})")];
+                chain.extend(error_chain(&e));
+                failed(chain)
+            };
+            // Inputs the kind reads in parts stay in their file (checked against the digest),
+            // decoded row group by row group; the others (and gathered members) are decoded
+            // whole here.
+            let streamed = stage.kind.streamed_inputs().contains(&port);
+            if ty.form == Form::Table && streamed && slot.tags.is_none() {
+                let file = match cache.open_object(&digest) {
+                    Ok(f) => f,
+                    Err(e) => return bad_input(e),
+                };
+                match artifact::TableFile::open(file).and_then(|t| t.check_type(&ty).map(|()| t)) {
+                    Ok(t) => stored.push((port.to_string(), t)),
+                    Err(e) => return Ok(undecodable(e)),
+                }
+                continue;
+            }
+            let bytes = match cache.get_object(&digest) {
+                Ok(b) => b,
+                Err(e) => return bad_input(e),
             };
             match (artifact::decode(bytes, &ty), slot.tags) {
                 (Ok(Artifact::Table(t)), Some(tags)) => {
@@ -475,11 +494,7 @@ fn run_one(
                 (Ok(a), _) => {
                     artifacts.insert(port.to_string(), Arc::new(a));
                 }
-                (Err(e), _) => {
-                    let mut chain = vec![format!("input `{port}` (object {digest})")];
-                    chain.extend(error_chain(&e));
-                    return Ok(failed(chain));
-                }
+                (Err(e), _) => return Ok(undecodable(e)),
             }
         }
         for (port, members) in gathered {
@@ -509,7 +524,12 @@ fn run_one(
             cache.remove_partial(&key)?;
         }
         let progress = Arc::new(Progress::new(i, tx.clone()));
-        let mut ctx = Context::new(artifacts, stage.seed, progress, scratch.path().to_path_buf());
+        let sink = Arc::new(CacheSink { cache: cache.clone(), done: Arc::default() });
+        let mut ctx = Context::new(artifacts, stage.seed, progress, scratch.path().to_path_buf())
+            .with_output_sink(Arc::clone(&sink) as Arc<dyn OutputSink>);
+        for (port, table) in stored {
+            ctx = ctx.with_stored_table(port, table);
+        }
         if let Some(every) = save_every {
             ctx = ctx.with_resume(Arc::new(CacheResume { cache: cache.clone(), key }), every);
         }
@@ -528,26 +548,46 @@ fn run_one(
                 )]));
             }
         };
+        // Each output goes to the cache as it is encoded (tables row group by row group), or
+        // was written there by the stage already (`Context::table_writer`).
         let mut digests = BTreeMap::new();
+        let written = ctx.written_outputs();
         for port in stage.kind.outputs() {
-            let Some(a) = outputs.get(port.name) else {
-                return Ok(failed(vec![format!(
-                    "the stage returned no output `{}` (this is a bug in the stage kind)",
-                    port.name
-                )]));
-            };
-            let bytes = match artifact::encode(a, &port.ty) {
-                Ok(b) => b,
-                Err(e) => {
-                    let mut chain = vec![format!("output `{}`", port.name)];
-                    chain.extend(error_chain(&e));
-                    return Ok(failed(chain));
+            let digest = match (outputs.get(port.name), sink.take(port.name)) {
+                (Some(Artifact::File(bytes)), None) if matches!(port.ty.form, Form::File { .. }) => {
+                    cache.put_object(bytes)?
+                }
+                (Some(a), None) => {
+                    let writer = cache.object_writer()?;
+                    match artifact::encode_into(a, &port.ty, writer) {
+                        Ok(w) => w.commit()?,
+                        Err(e) => {
+                            let mut chain = vec![format!("output `{}`", port.name)];
+                            chain.extend(error_chain(&e));
+                            return Ok(failed(chain));
+                        }
+                    }
+                }
+                (None, Some(writer)) => writer.commit()?,
+                (Some(_), Some(_)) => {
+                    return Ok(failed(vec![format!(
+                        "the stage both returned and wrote output `{}` (this is a bug in the stage kind)",
+                        port.name
+                    )]))
+                }
+                (None, None) => {
+                    return Ok(failed(vec![format!(
+                        "the stage returned no output `{}` (this is a bug in the stage kind)",
+                        port.name
+                    )]))
                 }
             };
-            digests.insert(port.name.to_string(), cache.put_object(&bytes)?);
+            digests.insert(port.name.to_string(), digest);
         }
-        if let Some(extra) =
-            outputs.keys().find(|k| !stage.kind.outputs().iter().any(|p| p.name == k.as_str()))
+        if let Some(extra) = outputs
+            .keys()
+            .chain(written.iter())
+            .find(|k| !stage.kind.outputs().iter().any(|p| p.name == k.as_str()))
         {
             return Ok(failed(vec![format!("the stage returned an undeclared output `{extra}` (this is a bug in the stage kind)")]));
         }
@@ -568,6 +608,50 @@ fn run_one(
         Ok(Outcome::Done { key, status: Status::Ran, outputs: digests, started, finished })
     };
     attempt().unwrap_or_else(Outcome::Fatal)
+}
+
+/// Where a stage's streamed outputs go: objects being written to the cache's `tmp/`, hashed
+/// as they are written, committed under their digest once the stage has succeeded (dropped,
+/// and so removed, when it fails).
+struct CacheSink {
+    cache: Cache,
+    done: Arc<Mutex<BTreeMap<String, ObjectWriter>>>,
+}
+
+impl CacheSink {
+    fn take(&self, port: &str) -> Option<ObjectWriter> {
+        self.done.lock().ok()?.remove(port)
+    }
+}
+
+impl OutputSink for CacheSink {
+    fn create(&self, port: &str) -> std::io::Result<Box<dyn OutputFile>> {
+        let writer = self.cache.object_writer().map_err(std::io::Error::other)?;
+        Ok(Box::new(CacheFile { port: port.to_string(), writer, done: Arc::clone(&self.done) }))
+    }
+}
+
+struct CacheFile {
+    port: String,
+    writer: ObjectWriter,
+    done: Arc<Mutex<BTreeMap<String, ObjectWriter>>>,
+}
+
+impl Write for CacheFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.writer.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.writer.flush()
+    }
+}
+
+impl OutputFile for CacheFile {
+    fn finish(self: Box<Self>) -> std::io::Result<()> {
+        let mut done = self.done.lock().map_err(|_| std::io::Error::other("poisoned"))?;
+        done.insert(self.port, self.writer);
+        Ok(())
+    }
 }
 
 /// A stage's resumable state, kept in the cache under its key (see [`Cache::put_partial`]).

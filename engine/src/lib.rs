@@ -30,6 +30,7 @@ pub use load::{load_file, load_str, Document};
 pub use overrides::Override;
 pub use plan::{plan, Input, Plan, PlannedStage, Source};
 pub use stage::{
-    Artifact, ArtifactType, Context, Form, NoProgress, Outputs, ParamError, Port, ProgressSink,
-    Registry, ResumeStore, Stage, StageError, StageKind,
+    Artifact, ArtifactType, Context, Form, MemorySink, NoProgress, OutputFile, OutputSink, Outputs,
+    ParamError, Port, ProgressSink, Registry, ResumeStore, Stage, StageError, StageKind,
+    TableReader, TableWriter,
 };

@@ -6,16 +6,20 @@
 //! A kind implements the typed trait [`StageKind`]; the engine works with the object-safe
 //! [`Stage`] that [`Registry::register`] wraps around it. The engine never names a concrete kind.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Write;
 use std::marker::PhantomData;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
+use arrow::datatypes::SchemaRef;
 use arrow::record_batch::RecordBatch;
 use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
+
+use crate::artifact::{TableEncoder, TableFile};
 
 /// How an artifact is stored: an Arrow table (Parquet in the cache) or an opaque file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -155,15 +159,101 @@ pub trait ResumeStore: Send + Sync {
     fn save(&self, state: &[u8]) -> Result<(), String>;
 }
 
+/// Where the tables a stage writes with [`Context::table_writer`] go: the engine gives each run
+/// one (a temporary file in the cache, hashed while written; a file beside `exec`'s outputs);
+/// [`Context::new`] keeps them in memory ([`MemorySink`]).
+pub trait OutputSink: Send + Sync {
+    /// A fresh place for the bytes of output `port`.
+    fn create(&self, port: &str) -> std::io::Result<Box<dyn OutputFile>>;
+}
+
+/// The bytes of one output on their way to an [`OutputSink`].
+pub trait OutputFile: Write + Send {
+    /// Called once after the last byte: the sink keeps the output for the engine to store.
+    fn finish(self: Box<Self>) -> std::io::Result<()>;
+}
+
+/// An [`OutputSink`] that keeps every output in memory (tests, library runs).
+#[derive(Default)]
+pub struct MemorySink {
+    done: Arc<Mutex<BTreeMap<String, Vec<u8>>>>,
+}
+
+impl MemorySink {
+    /// The finished bytes of output `port`, once.
+    pub fn take(&self, port: &str) -> Option<Vec<u8>> {
+        self.done.lock().ok()?.remove(port)
+    }
+}
+
+impl OutputSink for MemorySink {
+    fn create(&self, port: &str) -> std::io::Result<Box<dyn OutputFile>> {
+        Ok(Box::new(MemoryFile {
+            port: port.to_string(),
+            bytes: Vec::new(),
+            done: Arc::clone(&self.done),
+        }))
+    }
+}
+
+struct MemoryFile {
+    port: String,
+    bytes: Vec<u8>,
+    done: Arc<Mutex<BTreeMap<String, Vec<u8>>>>,
+}
+
+impl Write for MemoryFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.bytes.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl OutputFile for MemoryFile {
+    fn finish(self: Box<Self>) -> std::io::Result<()> {
+        let mut done = self.done.lock().map_err(|_| std::io::Error::other("poisoned"))?;
+        done.insert(self.port, self.bytes);
+        Ok(())
+    }
+}
+
+/// A stored table input, decoded only as far as the stage asks.
+struct StoredInput {
+    file: TableFile,
+    /// The whole table, when the stage asks for it through [`Context::table`] or [`Context::get`].
+    loaded: OnceLock<Result<Arc<Artifact>, String>>,
+}
+
+impl StoredInput {
+    fn load(&self) -> &Result<Arc<Artifact>, String> {
+        self.loaded.get_or_init(|| {
+            self.file
+                .read_all()
+                .map(|t| Arc::new(Artifact::Table(t)))
+                .map_err(|e| crate::exec::error_chain(&e).join(": "))
+        })
+    }
+}
+
 /// What a running stage sees. Built by the engine (or by `exec` and tests through
 /// [`Context::new`]).
 pub struct Context {
     inputs: BTreeMap<String, Arc<Artifact>>,
+    /// Table inputs handed over as files ([`StageKind::STREAMED_INPUTS`]).
+    stored: BTreeMap<String, StoredInput>,
     seed: u64,
     progress: Arc<dyn ProgressSink>,
     scratch: PathBuf,
     /// Where to save resumable state and how often; `None`: the run saves nothing.
     resume: Option<(Arc<dyn ResumeStore>, Duration)>,
+    sink: Arc<dyn OutputSink>,
+    /// The sink when it is the default in-memory one (for [`Context::take_written`]).
+    memory: Option<Arc<MemorySink>>,
+    /// Outputs written through [`Context::table_writer`] and finished.
+    written: Mutex<BTreeSet<String>>,
 }
 
 impl Context {
@@ -173,13 +263,38 @@ impl Context {
         progress: Arc<dyn ProgressSink>,
         scratch: PathBuf,
     ) -> Self {
-        Self { inputs, seed, progress, scratch, resume: None }
+        let memory = Arc::new(MemorySink::default());
+        Self {
+            inputs,
+            stored: BTreeMap::new(),
+            seed,
+            progress,
+            scratch,
+            resume: None,
+            sink: Arc::clone(&memory) as Arc<dyn OutputSink>,
+            memory: Some(memory),
+            written: Mutex::new(BTreeSet::new()),
+        }
     }
 
     /// The same context with a place to save resumable state, saved at most every
     /// `save_every` (`Duration::ZERO`: whenever the stage offers).
     pub fn with_resume(mut self, store: Arc<dyn ResumeStore>, save_every: Duration) -> Self {
         self.resume = Some((store, save_every));
+        self
+    }
+
+    /// The same context with the input `port` read from a stored table, row group by row group
+    /// through [`Context::table_reader`] (or whole, on the first [`Context::table`]).
+    pub fn with_stored_table(mut self, port: impl Into<String>, file: TableFile) -> Self {
+        self.stored.insert(port.into(), StoredInput { file, loaded: OnceLock::new() });
+        self
+    }
+
+    /// The same context with streamed outputs going to `sink` instead of memory.
+    pub fn with_output_sink(mut self, sink: Arc<dyn OutputSink>) -> Self {
+        self.sink = sink;
+        self.memory = None;
         self
     }
 
@@ -193,16 +308,49 @@ impl Context {
         )
     }
 
-    /// The artifact connected to `port`, if any.
+    /// The artifact connected to `port`, if any. A stored table is decoded whole on the first
+    /// call; when that fails this says `None` and [`Context::table`] says why.
     pub fn get(&self, port: &str) -> Option<&Artifact> {
-        self.inputs.get(port).map(|a| a.as_ref())
+        match self.inputs.get(port) {
+            Some(a) => Some(a.as_ref()),
+            None => self.stored.get(port)?.load().as_ref().ok().map(|a| a.as_ref()),
+        }
     }
 
     /// The table connected to `port`.
     pub fn table(&self, port: &str) -> Result<&RecordBatch, StageError> {
+        if let Some(stored) = self.stored.get(port) {
+            return match stored.load() {
+                Ok(a) => match a.as_ref() {
+                    Artifact::Table(t) => Ok(t),
+                    Artifact::File(_) => Err(StageError::MissingInput(port.to_string())),
+                },
+                Err(message) => Err(StageError::bad_input(port, message.clone())),
+            };
+        }
         match self.get(port) {
             Some(Artifact::Table(t)) => Ok(t),
             _ => Err(StageError::MissingInput(port.to_string())),
+        }
+    }
+
+    /// The table connected to `port`, to read in parts: row group by row group when it is
+    /// stored, in one part when it is in memory.
+    pub fn table_reader(&self, port: &str) -> Result<TableReader<'_>, StageError> {
+        let source = match (self.stored.get(port), self.inputs.get(port).map(|a| a.as_ref())) {
+            (Some(stored), _) => ReaderSource::Stored(&stored.file),
+            (None, Some(Artifact::Table(t))) => ReaderSource::Memory(t),
+            _ => return Err(StageError::MissingInput(port.to_string())),
+        };
+        Ok(TableReader { port: port.to_string(), source })
+    }
+
+    /// The table connected to an optional `port`, or `None` when it is not connected.
+    pub fn optional_table(&self, port: &str) -> Result<Option<&RecordBatch>, StageError> {
+        if self.inputs.contains_key(port) || self.stored.contains_key(port) {
+            self.table(port).map(Some)
+        } else {
+            Ok(None)
         }
     }
 
@@ -222,9 +370,46 @@ impl Context {
         }
     }
 
-    /// Every connected input by name, in name order (for variadic ports).
+    /// Every connected input by name, in name order (for variadic ports). Stored tables are
+    /// decoded whole; one that cannot be is left out (its port's [`Context::table`] says why).
     pub fn inputs(&self) -> impl Iterator<Item = (&str, &Artifact)> {
-        self.inputs.iter().map(|(k, v)| (k.as_str(), v.as_ref()))
+        let mut all: Vec<(&str, &Artifact)> =
+            self.inputs.iter().map(|(k, v)| (k.as_str(), v.as_ref())).collect();
+        for (k, v) in &self.stored {
+            if let Ok(a) = v.load() {
+                all.push((k.as_str(), a.as_ref()));
+            }
+        }
+        all.sort_by(|a, b| a.0.cmp(b.0));
+        all.into_iter()
+    }
+
+    /// Starts writing the table of output `port` (of type `ty`, with `schema`, its metadata
+    /// included) row group by row group, instead of returning it in [`Outputs`]: the stage pushes
+    /// batches in row order and calls [`TableWriter::finish`]; the engine stores the result.
+    /// The bytes are those that returning the whole table would give.
+    pub fn table_writer(
+        &self,
+        port: &str,
+        ty: ArtifactType,
+        schema: SchemaRef,
+    ) -> Result<TableWriter<'_>, StageError> {
+        let fail = |message: String| StageError::failed(format!("output `{port}`: {message}"));
+        let out = self.sink.create(port).map_err(|e| fail(e.to_string()))?;
+        let encoder = TableEncoder::new(out, schema, &ty)
+            .map_err(|e| fail(crate::exec::error_chain(&e).join(": ")))?;
+        Ok(TableWriter { ctx: self, port: port.to_string(), encoder })
+    }
+
+    /// The outputs written through [`Context::table_writer`] and finished, in name order.
+    pub fn written_outputs(&self) -> Vec<String> {
+        self.written.lock().map(|w| w.iter().cloned().collect()).unwrap_or_default()
+    }
+
+    /// The bytes of the finished output `port` written through [`Context::table_writer`], when
+    /// the context keeps outputs in memory (its default; once).
+    pub fn take_written(&self, port: &str) -> Option<Vec<u8>> {
+        self.memory.as_ref()?.take(port)
     }
 
     /// The stage's seed (the pipeline's `seed`, or the stage's own `seed:` when it sets one).
@@ -264,6 +449,93 @@ impl Context {
     }
 }
 
+/// A table input read in parts (see [`Context::table_reader`]).
+pub struct TableReader<'a> {
+    port: String,
+    source: ReaderSource<'a>,
+}
+
+enum ReaderSource<'a> {
+    Memory(&'a RecordBatch),
+    Stored(&'a TableFile),
+}
+
+impl TableReader<'_> {
+    /// The schema of every part (with the table's metadata).
+    pub fn schema(&self) -> SchemaRef {
+        match &self.source {
+            ReaderSource::Memory(t) => t.schema(),
+            ReaderSource::Stored(f) => Arc::clone(f.schema()),
+        }
+    }
+
+    pub fn num_rows(&self) -> usize {
+        match &self.source {
+            ReaderSource::Memory(t) => t.num_rows(),
+            ReaderSource::Stored(f) => f.num_rows(),
+        }
+    }
+
+    /// The number of parts.
+    pub fn num_parts(&self) -> usize {
+        match &self.source {
+            ReaderSource::Memory(_) => 1,
+            ReaderSource::Stored(f) => f.num_row_groups(),
+        }
+    }
+
+    /// Part `index`, decoded.
+    pub fn part(&self, index: usize) -> Result<RecordBatch, StageError> {
+        match &self.source {
+            ReaderSource::Memory(t) => Ok((*t).clone()),
+            ReaderSource::Stored(f) => f.row_group(index).map_err(|e| {
+                StageError::bad_input(&self.port, crate::exec::error_chain(&e).join(": "))
+            }),
+        }
+    }
+
+    /// Every part in row order, each decoded when reached.
+    pub fn parts(&self) -> impl Iterator<Item = Result<RecordBatch, StageError>> + '_ {
+        (0..self.num_parts()).map(|i| self.part(i))
+    }
+}
+
+/// An output table written in parts (see [`Context::table_writer`]).
+pub struct TableWriter<'a> {
+    ctx: &'a Context,
+    port: String,
+    encoder: TableEncoder<Box<dyn OutputFile>>,
+}
+
+impl TableWriter<'_> {
+    /// Appends the rows of `batch` (the table's columns; its schema metadata is not looked at).
+    pub fn write(&mut self, batch: &RecordBatch) -> Result<(), StageError> {
+        self.encoder.write(batch).map_err(|e| self.error(&e))
+    }
+
+    /// Completes the table; the engine stores it as the output.
+    pub fn finish(self) -> Result<(), StageError> {
+        let port = self.port.clone();
+        let fail =
+            |message: String| StageError::failed(format!("output `{port}`: {message}"));
+        let out =
+            self.encoder.finish().map_err(|e| fail(crate::exec::error_chain(&e).join(": ")))?;
+        out.finish().map_err(|e| fail(e.to_string()))?;
+        if let Ok(mut w) = self.ctx.written.lock() {
+            w.insert(self.port);
+        }
+        Ok(())
+    }
+
+    fn error(&self, e: &crate::artifact::ArtifactError) -> StageError {
+        StageError::failed(format!(
+            "output `{}`: {}",
+            self.port,
+            crate::exec::error_chain(e).join(": ")
+        ))
+    }
+}
+
 /// A stage kind, written once per file in the `stages` crate.
 ///
 /// `Params` is the `with:` block: a serde struct with `#[serde(default, deny_unknown_fields)]`,
@@ -279,6 +551,10 @@ pub trait StageKind: Send + Sync + 'static {
     const DOC: &'static str;
     const INPUTS: &'static [Port];
     const OUTPUTS: &'static [Port];
+    /// Input ports (table-typed) the kind reads in parts through [`Context::table_reader`]: the
+    /// engine hands them over as stored files read row group by row group, instead of decoding
+    /// them whole before the run, so that memory grows with a row group, not with the table.
+    const STREAMED_INPUTS: &'static [&'static str] = &[];
 
     /// Range checks beyond what the types express (powers of two, batch ≥ 2, …).
     fn validate(_params: &Self::Params) -> Result<(), ParamError> {
@@ -306,6 +582,8 @@ pub trait Stage: Send + Sync {
     fn doc(&self) -> &'static str;
     fn inputs(&self) -> &'static [Port];
     fn outputs(&self) -> &'static [Port];
+    /// See [`StageKind::STREAMED_INPUTS`].
+    fn streamed_inputs(&self) -> &'static [&'static str];
     /// The JSON schema of the parameters (types, defaults, docs).
     fn params_schema(&self) -> serde_json::Value;
     /// The default parameters, fully written out.
@@ -351,6 +629,9 @@ impl<K: StageKind> Stage for Typed<K> {
     }
     fn outputs(&self) -> &'static [Port] {
         K::OUTPUTS
+    }
+    fn streamed_inputs(&self) -> &'static [&'static str] {
+        K::STREAMED_INPUTS
     }
     fn params_schema(&self) -> serde_json::Value {
         serde_json::to_value(schemars::schema_for!(K::Params)).unwrap_or_default()

@@ -50,6 +50,7 @@ impl StageKind for Components {
         Port::new("meshes", MESHES, "the meshes to count pieces of"),
         Port::optional("voxels", VOXELS, "grids with the same ids, for the voxel6/18/26 columns"),
     ];
+    const STREAMED_INPUTS: &'static [&'static str] = &["meshes"];
     const OUTPUTS: &'static [Port] = &[Port::new(
         "scores",
         SCORES,
@@ -64,14 +65,20 @@ impl StageKind for Components {
     }
 
     fn run(p: &ComponentsParams, ctx: &Context) -> Result<Outputs, StageError> {
-        let input = meshes::from_table(ctx.table("meshes")?).map_err(|e| e.at_port("meshes"))?;
-        let ids: Vec<u32> = input.iter().map(|(id, _)| *id).collect();
-        let counts: Vec<u32> = input.par_iter().map(|(_, m)| mesh_components(m) as u32).collect();
+        // Meshes row group by row group: memory grows with a row group, not with the table.
+        let reader = ctx.table_reader("meshes")?;
+        let mut ids = Vec::with_capacity(reader.num_rows());
+        let mut counts = Vec::with_capacity(reader.num_rows());
+        for part in reader.parts() {
+            let input = meshes::from_table(&part?).map_err(|e| e.at_port("meshes"))?;
+            ids.extend(input.iter().map(|(id, _)| *id));
+            counts.par_extend(input.par_iter().map(|(_, m)| mesh_components(m) as u32));
+        }
         let mut details: Vec<(Field, ArrayRef)> = vec![(
             Field::new("components", DataType::UInt32, false),
             Arc::new(UInt32Array::from(counts.clone())),
         )];
-        if let Some(Artifact::Table(t)) = ctx.get("voxels") {
+        if let Some(t) = ctx.optional_table("voxels")? {
             let grids =
                 Voxels::from_table(t).map_err(|e| e.at_port("voxels"))?.into_occupancy(p.level);
             let by_id: HashMap<u32, &Grid<bool>> = grids.iter().map(|(id, g)| (*id, g)).collect();

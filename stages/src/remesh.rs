@@ -5,7 +5,8 @@
 //! no vertices and no faces), not an error. Vertex coordinates are in voxel units of the input
 //! grid (voxel centers at integers).
 
-use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
+use arrow::record_batch::RecordBatch;
+use engine::{Context, Outputs, ParamError, Port, StageError, StageKind};
 use geometry::remesh::{remesh, RemeshParams};
 use geometry::smoothing::LaplacianParams;
 use geometry::Mesh;
@@ -13,7 +14,7 @@ use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::artifacts::voxels::Voxels;
+use crate::artifacts::voxels::{VoxelsError, VoxelsView};
 use crate::artifacts::{meshes, MESHES, VOXELS};
 
 /// The `remesh` kind.
@@ -66,6 +67,7 @@ impl StageKind for Remesh {
         &[Port::new("voxels", VOXELS, "occupancy or density grids to turn into surfaces")];
     const OUTPUTS: &'static [Port] =
         &[Port::new("meshes", MESHES, "one mesh per grid, same ids, in voxel units")];
+    const STREAMED_INPUTS: &'static [&'static str] = &["voxels"];
 
     fn validate(p: &RemeshStageParams) -> Result<(), ParamError> {
         if !p.level.is_finite() {
@@ -87,25 +89,45 @@ impl StageKind for Remesh {
     }
 
     fn run(p: &RemeshStageParams, ctx: &Context) -> Result<Outputs, StageError> {
-        let voxels = Voxels::from_table(ctx.table("voxels")?).map_err(|e| e.at_port("voxels"))?;
-        let grids = voxels.into_density();
-        ctx.progress().set_total(grids.len() as u64);
+        // Row group by row group, a few objects at a time: memory grows with a row group of
+        // grids and a chunk of meshes, not with the table. The meshes go out in input order,
+        // so the bytes are those of the whole table encoded at once, for any thread count.
+        let reader = ctx.table_reader("voxels")?;
+        let schema_only = RecordBatch::new_empty(reader.schema());
+        VoxelsView::new(&schema_only).map_err(|e| e.at_port("voxels"))?;
+        ctx.progress().set_total(reader.num_rows() as u64);
         let params = p.to_remesh();
-        let out: Vec<(u32, Mesh)> = grids
-            .par_iter()
-            .map(|(id, grid)| {
-                let mesh = remesh(grid, &params);
-                ctx.progress().advance(1);
-                (*id, mesh)
-            })
-            .collect();
-        Ok(Outputs::from([("meshes".to_string(), Artifact::Table(meshes::to_table(&out)))]))
+        let mut out = ctx.table_writer("meshes", MESHES, meshes::schema(false))?;
+        for part in reader.parts() {
+            let part = part?;
+            let view = VoxelsView::new(&part).map_err(|e| e.at_port("voxels"))?;
+            let rows: Vec<usize> = (0..view.len()).collect();
+            for chunk in rows.chunks(CHUNK) {
+                let meshes: Vec<(u32, Mesh)> = chunk
+                    .par_iter()
+                    .map(|&row| {
+                        let mesh = remesh(&view.density(row)?, &params);
+                        ctx.progress().advance(1);
+                        Ok((view.id(row), mesh))
+                    })
+                    .collect::<Result<_, VoxelsError>>()
+                    .map_err(|e| e.at_port("voxels"))?;
+                out.write(&meshes::to_table(&meshes))?;
+            }
+        }
+        out.finish()?;
+        Ok(Outputs::new())
     }
 }
+
+/// Objects remeshed between two writes of meshes.
+const CHUNK: usize = 64;
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::artifacts::voxels::Voxels;
+    use engine::Artifact;
     use geometry::Grid;
 
     fn run(
@@ -117,10 +139,10 @@ mod tests {
         let resolved = stage.resolve(&params).unwrap();
         let ctx = Context::for_test([("voxels".to_string(), Artifact::Table(table))], 1);
         let out = stage.run(&resolved, &ctx)?;
-        match &out["meshes"] {
-            Artifact::Table(t) => Ok(meshes::from_table(t).unwrap()),
-            other => panic!("not a table: {other:?}"),
-        }
+        assert!(out.is_empty(), "meshes are written, not returned");
+        let bytes = ctx.take_written("meshes").expect("meshes written");
+        let (table, _) = engine::artifact::parquet_to_table(bytes).unwrap();
+        Ok(meshes::from_table(&table).unwrap())
     }
 
     fn speckle(n: usize, seed: u64) -> Grid<bool> {
@@ -160,6 +182,45 @@ mod tests {
         let one = pool(1).install(|| run(table.clone(), serde_json::json!({})).unwrap());
         let two = pool(2).install(|| run(table.clone(), serde_json::json!({})).unwrap());
         assert_eq!(one, two);
+    }
+
+    #[test]
+    fn streamed_row_groups_give_the_bytes_of_the_whole_table() {
+        use engine::artifact::{table_to_parquet, TableFile};
+        // 150 sparse 32³ density grids: two row groups of voxels in, two or more of meshes out.
+        let grids: Vec<(u32, Grid<f32>)> = (0..150)
+            .map(|i| {
+                let mut g = Grid::new(32);
+                let mut s = 1000 + i as u64;
+                for v in g.as_mut_slice() {
+                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    *v = if (s >> 33) % 32 == 0 { 1.0 } else { 0.0 };
+                }
+                (i, g)
+            })
+            .collect();
+        let voxels = Voxels::Density { resolution: 32, grids: grids.clone() };
+        let stored = table_to_parquet(&voxels.to_table().unwrap(), &VOXELS).unwrap();
+        assert_eq!(TableFile::from_bytes(stored.clone()).unwrap().num_row_groups(), 2);
+        let params = RemeshStageParams::default().to_remesh();
+        let all: Vec<(u32, Mesh)> = grids.iter().map(|(id, g)| (*id, remesh(g, &params))).collect();
+        let whole = table_to_parquet(&meshes::to_table(&all), &MESHES).unwrap();
+        assert!(TableFile::from_bytes(whole.clone()).unwrap().num_row_groups() >= 2);
+        let registry = crate::registry();
+        let stage = registry.get("remesh").unwrap();
+        let resolved = stage.resolve(&serde_json::json!({})).unwrap();
+        let streamed = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let file = TableFile::from_bytes(stored.clone()).unwrap();
+                let none: Vec<(String, Artifact)> = Vec::new();
+                let ctx = Context::for_test(none, 1).with_stored_table("voxels", file);
+                stage.run(&resolved, &ctx).unwrap();
+                ctx.take_written("meshes").unwrap()
+            })
+        };
+        assert!(streamed(1) == whole, "one thread");
+        assert!(streamed(2) == whole, "two threads");
     }
 
     #[test]

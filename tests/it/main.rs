@@ -7,6 +7,7 @@ mod crash;
 mod freshness;
 mod matrix;
 mod parallel;
+mod parquet;
 mod pipelines;
 mod resume;
 mod support;

@@ -57,6 +57,19 @@ fn list_of_triples(item: DataType) -> DataType {
     DataType::List(Arc::new(Field::new_list_field(triple_type(item), false)))
 }
 
+/// The schema of a meshes table, with or without the `name` column.
+pub fn schema(with_names: bool) -> arrow::datatypes::SchemaRef {
+    let mut fields = vec![
+        Field::new("id", DataType::UInt32, false),
+        Field::new("vertices", vertices_type(), false),
+        Field::new("faces", faces_type(), false),
+    ];
+    if with_names {
+        fields.push(Field::new("name", DataType::Utf8, false));
+    }
+    Arc::new(Schema::new(fields))
+}
+
 /// The Arrow table of `meshes`, without a `name` column.
 pub fn to_table(meshes: &[(u32, Mesh)]) -> RecordBatch {
     build(meshes, None)
@@ -90,17 +103,11 @@ fn build(meshes: &[(u32, Mesh)], names: Option<&[String]>) -> RecordBatch {
             meshes.iter().flat_map(|(_, m)| m.faces.iter().flatten().copied()).collect::<Vec<_>>(),
         )),
     );
-    let mut fields = vec![
-        Field::new("id", DataType::UInt32, false),
-        Field::new("vertices", vertices_type(), false),
-        Field::new("faces", faces_type(), false),
-    ];
     let mut columns: Vec<ArrayRef> = vec![Arc::new(ids), vertices, faces];
     if let Some(names) = names {
-        fields.push(Field::new("name", DataType::Utf8, false));
         columns.push(Arc::new(StringArray::from_iter_values(names)));
     }
-    RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)
+    RecordBatch::try_new(schema(names.is_some()), columns)
         .expect("consistent columns: this is a bug in pipeline")
 }
 
@@ -207,11 +214,19 @@ fn wrong(column: &'static str, array: &ArrayRef, expected: &str) -> MeshesError 
     }
 }
 
-/// A `list<fixed_size_list<T, 3>>` column, checked once for its types.
+/// A `list<fixed_size_list<T, 3>>` column, checked once for its types. A `list<list<T>>` whose
+/// inner lists all hold three values (what tools without fixed-size lists write, DuckDB among
+/// them) reads the same; `large_list` arrives as `list` (the engine reads it so).
 struct Triples<'a, T: arrow::datatypes::ArrowPrimitiveType> {
     list: &'a ListArray,
     flat: &'a arrow::array::PrimitiveArray<T>,
-    inner: &'a FixedSizeListArray,
+    inner: Inner<'a>,
+}
+
+enum Inner<'a> {
+    Fixed(&'a FixedSizeListArray),
+    /// Inner lists of any length, checked for three values each when a row is read.
+    List(&'a ListArray),
 }
 
 fn triples<'a, T: arrow::datatypes::ArrowPrimitiveType>(
@@ -221,13 +236,18 @@ fn triples<'a, T: arrow::datatypes::ArrowPrimitiveType>(
 ) -> Result<Triples<'a, T>, MeshesError> {
     let array = column(batch, name)?;
     let list = array.as_list_opt::<i32>().ok_or_else(|| wrong(name, array, expected))?;
-    let inner =
-        list.values().as_fixed_size_list_opt().ok_or_else(|| wrong(name, array, expected))?;
-    if inner.value_length() != 3 {
-        return Err(wrong(name, array, expected));
-    }
-    let flat =
-        inner.values().as_primitive_opt::<T>().ok_or_else(|| wrong(name, array, expected))?;
+    let (inner, values) = match list.values().data_type() {
+        DataType::FixedSizeList(_, 3) => {
+            let inner = list.values().as_fixed_size_list();
+            (Inner::Fixed(inner), inner.values())
+        }
+        DataType::List(_) => {
+            let inner = list.values().as_list::<i32>();
+            (Inner::List(inner), inner.values())
+        }
+        _ => return Err(wrong(name, array, expected)),
+    };
+    let flat = values.as_primitive_opt::<T>().ok_or_else(|| wrong(name, array, expected))?;
     Ok(Triples { list, flat, inner })
 }
 
@@ -239,13 +259,30 @@ impl<T: arrow::datatypes::ArrowPrimitiveType> Triples<'_, T> {
         }
         let offsets = self.list.value_offsets();
         let (start, end) = (offsets[row] as usize, offsets[row + 1] as usize);
-        if (start..end).any(|i| self.inner.is_null(i)) {
-            return Err("null element".into());
-        }
-        // A fixed-size list's values are sliced with it: element i starts at value 3·i.
-        let (lo, hi) = (start * 3, end * 3);
-        if (lo..hi).any(|i| self.flat.is_null(i)) {
-            return Err("null coordinate".into());
+        let (lo, hi) = match self.inner {
+            Inner::Fixed(inner) => {
+                if let Some(i) = (start..end).find(|&i| inner.is_null(i)) {
+                    return Err(format!("null element {}", i - start));
+                }
+                // A fixed-size list's values are sliced with it: element i starts at value 3·i.
+                (start * 3, end * 3)
+            }
+            Inner::List(inner) => {
+                let inner_offsets = inner.value_offsets();
+                for i in start..end {
+                    if inner.is_null(i) {
+                        return Err(format!("null element {}", i - start));
+                    }
+                    let len = inner_offsets[i + 1] - inner_offsets[i];
+                    if len != 3 {
+                        return Err(format!("element {} holds {len} values, not 3", i - start));
+                    }
+                }
+                (inner_offsets[start] as usize, inner_offsets[end] as usize)
+            }
+        };
+        if let Some(i) = (lo..hi).find(|&i| self.flat.is_null(i)) {
+            return Err(format!("null coordinate in element {}", (i - lo) / 3));
         }
         Ok(&self.flat.values()[lo..hi])
     }

@@ -19,8 +19,8 @@ pub enum ScoresError {
     MissingColumn(&'static str),
     #[error("column `{column}` has type {found}, expected {expected}")]
     WrongType { column: &'static str, found: String, expected: &'static str },
-    #[error("row {0}: null value")]
-    Null(usize),
+    #[error("row {row}: `{column}` is null")]
+    Null { column: &'static str, row: usize },
 }
 
 /// A scores table: `ids` and `scores` (same length) followed by the detail columns, each a
@@ -63,8 +63,10 @@ pub fn from_table(batch: &RecordBatch) -> Result<Vec<(u32, f64)>, ScoresError> {
         })?;
     (0..batch.num_rows())
         .map(|row| {
-            if ids.is_null(row) || scores.is_null(row) {
-                Err(ScoresError::Null(row))
+            if ids.is_null(row) {
+                Err(ScoresError::Null { column: "id", row })
+            } else if scores.is_null(row) {
+                Err(ScoresError::Null { column: "score", row })
             } else {
                 Ok((ids.value(row), scores.value(row)))
             }

@@ -16,7 +16,7 @@ use std::sync::Arc;
 use arrow::array::{Array, ArrayRef, FixedSizeBinaryArray, FixedSizeListArray, Float32Array};
 use arrow::array::{AsArray, UInt32Array};
 use arrow::buffer::Buffer;
-use arrow::datatypes::{DataType, Field, Schema, UInt32Type};
+use arrow::datatypes::{DataType, Field, Float32Type, Schema, UInt32Type};
 use arrow::record_batch::RecordBatch;
 use engine::StageError;
 use geometry::Grid;
@@ -170,7 +170,43 @@ impl Voxels {
 
     /// Read a table, checking its schema, resolution and values (densities must be finite).
     pub fn from_table(batch: &RecordBatch) -> Result<Self, VoxelsError> {
-        let schema = batch.schema();
+        let view = VoxelsView::new(batch)?;
+        let n = view.resolution();
+        if view.is_density() {
+            let grids = (0..view.len())
+                .map(|row| Ok((view.id(row), view.density(row)?)))
+                .collect::<Result<_, VoxelsError>>()?;
+            Ok(Voxels::Density { resolution: n, grids })
+        } else {
+            let grids = (0..view.len())
+                .map(|row| Ok((view.id(row), view.occupancy(row, 0.5)?)))
+                .collect::<Result<_, VoxelsError>>()?;
+            Ok(Voxels::Occupancy { resolution: n, grids })
+        }
+    }
+}
+
+/// A voxels table whose schema and resolution were checked, read one grid at a time (so that a
+/// stage holds the grids it works on, not all of them). Besides our own layout it reads the
+/// binary column of tools without fixed-size binaries (DuckDB, polars) and the plain float
+/// lists of tools without fixed-size lists (DuckDB), when every value has the resolution's size.
+pub struct VoxelsView<'a> {
+    resolution: usize,
+    ids: Vec<u32>,
+    column: GridColumn<'a>,
+}
+
+enum GridColumn<'a> {
+    /// Bit-packed grids (fixed-size binary, or binary of the right width).
+    Occupancy { array: &'a dyn Array },
+    /// Float grids: `offsets[row]` is where row `row` starts in `values`.
+    Density { array: &'a dyn Array, values: &'a Float32Array, offsets: Vec<usize> },
+}
+
+impl<'a> VoxelsView<'a> {
+    /// Checks the schema, the resolution, the ids and the size of every grid.
+    pub fn new(batch: &'a RecordBatch) -> Result<Self, VoxelsError> {
+        let schema = batch.schema_ref();
         let n: usize = schema
             .metadata()
             .get(RESOLUTION_KEY)
@@ -181,62 +217,160 @@ impl Voxels {
         check_resolution(n)?;
         let cells = n * n * n;
         let ids = ids_column(batch)?;
-        match (batch.column_by_name("occupancy"), batch.column_by_name("density")) {
-            (Some(_), Some(_)) => Err(VoxelsError::BothColumns),
-            (None, None) => Err(VoxelsError::MissingColumn("occupancy` or `density")),
+        let column = match (batch.column_by_name("occupancy"), batch.column_by_name("density")) {
+            (Some(_), Some(_)) => return Err(VoxelsError::BothColumns),
+            (None, None) => return Err(VoxelsError::MissingColumn("occupancy` or `density")),
             (Some(column), None) => {
                 let width = cells.div_ceil(8);
                 let expected = DataType::FixedSizeBinary(width as i32);
-                let array =
-                    column.as_fixed_size_binary_opt().filter(|a| *a.data_type() == expected);
-                let array = array.ok_or_else(|| VoxelsError::WrongType {
+                let wrong = || VoxelsError::WrongType {
                     column: "occupancy",
                     found: column.data_type().to_string(),
-                    expected: format!("{expected} for resolution {n}"),
-                })?;
-                let mut grids = Vec::with_capacity(array.len());
-                for (row, id) in ids.iter().enumerate() {
-                    if array.is_null(row) {
-                        return Err(row_error(row, *id, "occupancy is null"));
+                    expected: format!(
+                        "{expected} (or Binary of {width}-byte values) for resolution {n}"
+                    ),
+                };
+                match column.data_type() {
+                    t if *t == expected => {}
+                    DataType::Binary => {
+                        let array = column.as_binary::<i32>();
+                        for (row, id) in ids.iter().enumerate() {
+                            let len = array.value_length(row) as usize;
+                            if !array.is_null(row) && len != width {
+                                let message = format!(
+                                    "occupancy holds {len} bytes, expected {width} for resolution {n}"
+                                );
+                                return Err(row_error(row, *id, &message));
+                            }
+                        }
                     }
-                    let data = unpack_bits(array.value(row), cells);
-                    grids.push((*id, Grid::from_vec(n, data).expect("n³ values")));
+                    _ => return Err(wrong()),
                 }
-                Ok(Voxels::Occupancy { resolution: n, grids })
+                GridColumn::Occupancy { array: column.as_ref() }
             }
             (None, Some(column)) => {
                 let wrong = || VoxelsError::WrongType {
                     column: "density",
                     found: column.data_type().to_string(),
-                    expected: format!("FixedSizeList({cells} x Float32) for resolution {n}"),
+                    expected: format!(
+                        "FixedSizeList({cells} x Float32) (or List of {cells} Float32) for resolution {n}"
+                    ),
                 };
-                let array = column.as_fixed_size_list_opt().ok_or_else(wrong)?;
-                if array.value_length() as usize != cells {
-                    return Err(wrong());
-                }
-                let values = array.values().as_primitive_opt::<arrow::datatypes::Float32Type>();
-                let values = values.ok_or_else(wrong)?;
-                let mut grids = Vec::with_capacity(array.len());
-                for (row, id) in ids.iter().enumerate() {
-                    if array.is_null(row) {
-                        return Err(row_error(row, *id, "density is null"));
+                let (values, offsets) = match column.data_type() {
+                    DataType::FixedSizeList(_, len) if *len as usize == cells => {
+                        let array = column.as_fixed_size_list();
+                        // The values are sliced with the array: row `row` starts at `row·n³`.
+                        let values = array.values().as_primitive_opt::<Float32Type>();
+                        (values.ok_or_else(wrong)?, (0..ids.len()).map(|r| r * cells).collect())
                     }
-                    // The values are sliced with the array: row `row` starts at value `row·n³`.
-                    let start = row * cells;
-                    let slice = values.slice(start, cells);
-                    if slice.null_count() > 0 {
-                        return Err(row_error(row, *id, "density holds null values"));
+                    DataType::List(_) => {
+                        let array = column.as_list::<i32>();
+                        let values = array.values().as_primitive_opt::<Float32Type>();
+                        let values = values.ok_or_else(wrong)?;
+                        let offsets = array.value_offsets();
+                        for (row, id) in ids.iter().enumerate() {
+                            let len = (offsets[row + 1] - offsets[row]) as usize;
+                            if !array.is_null(row) && len != cells {
+                                let message = format!(
+                                    "density holds {len} values, expected {cells} for resolution {n}"
+                                );
+                                return Err(row_error(row, *id, &message));
+                            }
+                        }
+                        (values, offsets[..ids.len()].iter().map(|&o| o as usize).collect())
                     }
-                    let data = slice.values().to_vec();
-                    if let Some(bad) = data.iter().position(|v| !v.is_finite()) {
-                        let message = format!("density is not finite at voxel index {bad}");
-                        return Err(row_error(row, *id, &message));
-                    }
-                    grids.push((*id, Grid::from_vec(n, data).expect("n³ values")));
-                }
-                Ok(Voxels::Density { resolution: n, grids })
+                    _ => return Err(wrong()),
+                };
+                GridColumn::Density { array: column.as_ref(), values, offsets }
             }
+        };
+        Ok(Self { resolution: n, ids, column })
+    }
+
+    /// The grid resolution `n`.
+    pub fn resolution(&self) -> usize {
+        self.resolution
+    }
+
+    /// The number of grids.
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+
+    /// Whether the grids are densities (else occupancy).
+    pub fn is_density(&self) -> bool {
+        matches!(self.column, GridColumn::Density { .. })
+    }
+
+    /// The id of row `row`.
+    pub fn id(&self, row: usize) -> u32 {
+        self.ids[row]
+    }
+
+    /// The bit-packed bytes of an occupancy row.
+    fn bits(&self, row: usize, array: &'a dyn Array) -> Result<&'a [u8], VoxelsError> {
+        if array.is_null(row) {
+            return Err(row_error(row, self.ids[row], "occupancy is null"));
         }
+        Ok(match array.data_type() {
+            DataType::Binary => array.as_binary::<i32>().value(row),
+            _ => array.as_fixed_size_binary().value(row),
+        })
+    }
+
+    /// The values of a density row, checked (no nulls, finite).
+    fn values(
+        &self,
+        row: usize,
+        array: &dyn Array,
+        values: &'a Float32Array,
+        offsets: &[usize],
+    ) -> Result<&'a [f32], VoxelsError> {
+        let id = self.ids[row];
+        if array.is_null(row) {
+            return Err(row_error(row, id, "density is null"));
+        }
+        let cells = self.resolution.pow(3);
+        let start = offsets[row];
+        if values.nulls().is_some_and(|nulls| nulls.slice(start, cells).null_count() > 0) {
+            return Err(row_error(row, id, "density holds null values"));
+        }
+        let data = &values.values()[start..start + cells];
+        if let Some(bad) = data.iter().position(|v| !v.is_finite()) {
+            return Err(row_error(row, id, &format!("density is not finite at voxel index {bad}")));
+        }
+        Ok(data)
+    }
+
+    /// Row `row` as floats: occupancy as 0.0 / 1.0, densities as they are.
+    pub fn density(&self, row: usize) -> Result<Grid<f32>, VoxelsError> {
+        let n = self.resolution;
+        let data = match &self.column {
+            GridColumn::Occupancy { array, .. } => {
+                let bytes = self.bits(row, *array)?;
+                (0..n * n * n).map(|i| f32::from(bytes[i / 8] >> (i % 8) & 1)).collect()
+            }
+            GridColumn::Density { array, values, offsets } => {
+                self.values(row, *array, values, offsets)?.to_vec()
+            }
+        };
+        Ok(Grid::from_vec(n, data).expect("n³ values"))
+    }
+
+    /// Row `row` as occupancy: densities become `value > level`, occupancy stays as it is.
+    pub fn occupancy(&self, row: usize, level: f32) -> Result<Grid<bool>, VoxelsError> {
+        let n = self.resolution;
+        let data = match &self.column {
+            GridColumn::Occupancy { array, .. } => unpack_bits(self.bits(row, *array)?, n * n * n),
+            GridColumn::Density { array, values, offsets } => {
+                self.values(row, *array, values, offsets)?.iter().map(|&v| v > level).collect()
+            }
+        };
+        Ok(Grid::from_vec(n, data).expect("n³ values"))
     }
 }
 
