@@ -7,10 +7,11 @@ reader/writer (examples/bench_io.rs) and through pyarrow on the same files; peak
 (/usr/bin/time -v) of `exec remesh` on COUNT and on 10 x COUNT objects.
 
     python3 tools/bench_handoff.py --pipeline target/release/pipeline \\
-        --bench-io target/release/examples/bench_io [--count 567] [--density 0.03]
+        --bench-io target/release/examples/bench_io [--count 567] [--noise DENSITY]
 
-Volumes: each voxel occupied with probability DENSITY, independently (numpy, seeded), written
-as a voxels table by pyarrow (bit-packed fixed_size_binary(4096), resolution 32): the same file
+Volumes: random objects of the CSG prior at 32³ (`pipeline exec csg_prior --set count=COUNT`,
+the volumes of the README's remesh benchmark), or with `--noise DENSITY` voxels occupied
+independently with that probability (numpy, seeded, written by pyarrow). The same voxels file
 goes to both sides. Prints one JSON object; the load average is part of it because the machine
 may be shared. Needs pyarrow, numpy, scikit-image and trimesh.
 """
@@ -81,17 +82,21 @@ def main():
     ap.add_argument("--pipeline", required=True)
     ap.add_argument("--bench-io", required=True)
     ap.add_argument("--count", type=int, default=567)
-    ap.add_argument("--density", type=float, default=0.03)
+    ap.add_argument("--noise", type=float, default=None, metavar="DENSITY")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--python", default=sys.executable)
     args = ap.parse_args()
-    out = {"load_before": os.getloadavg(), "count": args.count, "density": args.density}
+    out = {"load_before": os.getloadavg(), "count": args.count, "volumes": f"noise {args.noise}" if args.noise else "csg_prior 32³"}
     with tempfile.TemporaryDirectory() as d:
         d = pathlib.Path(d)
         vox = d / "voxels.parquet"
-        write_volumes(vox, args.count, args.density, args.seed)
         big = d / "voxels10.parquet"
-        write_volumes(big, 10 * args.count, args.density, args.seed + 1)
+        for path, count, seed in [(vox, args.count, args.seed), (big, 10 * args.count, args.seed + 1)]:
+            if args.noise:
+                write_volumes(path, count, args.noise, seed)
+            else:
+                subprocess.run([args.pipeline, "exec", "csg_prior", "--set", f"count={count}", "--set", "resolution=32", "--seed", str(seed), "--out", str(d / f"g{count}")], check=True, capture_output=True)
+                (d / f"g{count}" / "voxels.parquet").rename(path)
 
         # Ours, end to end through the binary (two processes, files between them).
         ours = {}

@@ -21,6 +21,7 @@ impl StageKind for GraspQuality {
     const DOC: &'static str = "mean robust Ferrari–Canny quality (Dex-Net) over antipodal \
         parallel-jaw grasps sampled on each mesh";
     const INPUTS: &'static [Port] = &[Port::new("meshes", MESHES, "the objects, in any units")];
+    const STREAMED_INPUTS: &'static [&'static str] = &["meshes"];
     const OUTPUTS: &'static [Port] = &[
         Port::new(
             "scores",
@@ -39,20 +40,22 @@ impl StageKind for GraspQuality {
     }
 
     fn run(params: &GraspParams, ctx: &Context) -> Result<Outputs, StageError> {
+        // Meshes row group by row group (memory grows with a row group, not with the table).
         // A mesh with NaN coordinates scores 0 with its reason instead of failing the table.
-        let objects = meshes::from_table_allowing_non_finite(ctx.table("meshes")?)
-            .map_err(|e| e.at_port("meshes"))?;
+        let reader = ctx.table_reader("meshes")?;
         let progress = ctx.progress();
-        progress.set_total(objects.len() as u64);
+        progress.set_total(reader.num_rows() as u64);
         let seed = ctx.seed();
-        let results: Vec<ObjectQuality> = objects
-            .par_iter()
-            .map(|(id, mesh)| {
+        let mut results: Vec<ObjectQuality> = Vec::with_capacity(reader.num_rows());
+        for part in reader.parts() {
+            let objects =
+                meshes::from_table_allowing_non_finite(&part?).map_err(|e| e.at_port("meshes"))?;
+            results.par_extend(objects.par_iter().map(|(id, mesh)| {
                 let q = evaluate_object(mesh, params, seed, *id);
                 progress.advance(1);
                 q
-            })
-            .collect();
+            }));
+        }
         let mut out = Outputs::new();
         out.insert("scores".into(), Artifact::Table(scores_table(&results)));
         out.insert("grasps".into(), Artifact::Table(grasps::to_table(&results)));

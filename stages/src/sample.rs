@@ -2,7 +2,7 @@
 //! (batch-norm running statistics), as density grids. Object i's noise depends only on (seed,
 //! i), so the objects do not depend on the batch size.
 
-use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
+use engine::{Context, Outputs, ParamError, Port, StageError, StageKind};
 use gan::{TrainConfig, Trainer};
 use geometry::Grid;
 use schemars::JsonSchema;
@@ -56,7 +56,11 @@ impl StageKind for Sample {
         let n = ck.architecture.resolution;
         let per = n * n * n;
         ctx.progress().set_total(p.count as u64);
-        let mut grids = Vec::with_capacity(p.count as usize);
+        // Written chunk by chunk: memory grows with a chunk of samples (and a row group of the
+        // table), not with `count`; the bytes are those of the whole table.
+        let empty = Voxels::Density { resolution: n, grids: Vec::new() };
+        let schema = empty.to_table().map_err(StageError::other)?.schema();
+        let mut out = ctx.table_writer("voxels", VOXELS, schema)?;
         let chunk = p.batch_size.max(1) * 4;
         let mut start = 0usize;
         while start < p.count as usize {
@@ -64,6 +68,7 @@ impl StageKind for Sample {
             let values = trainer
                 .sample_range(start, k, p.batch_size, ctx.seed())
                 .map_err(StageError::other)?;
+            let mut grids = Vec::with_capacity(k);
             for (i, v) in values.chunks(per).enumerate() {
                 let id = (start + i) as u32;
                 grids.push((
@@ -71,11 +76,13 @@ impl StageKind for Sample {
                     Grid::from_vec(n, v.to_vec()).expect("res³ values: this is a bug in pipeline"),
                 ));
             }
+            let table =
+                Voxels::Density { resolution: n, grids }.to_table().map_err(StageError::other)?;
+            out.write(&table)?;
             ctx.progress().advance(k as u64);
             start += k;
         }
-        let table =
-            Voxels::Density { resolution: n, grids }.to_table().map_err(StageError::other)?;
-        Ok(Outputs::from([("voxels".to_string(), Artifact::Table(table))]))
+        out.finish()?;
+        Ok(Outputs::new())
     }
 }

@@ -53,7 +53,14 @@ fn tiny(iterations: u64) -> TrainGanParams {
 fn run<K: StageKind>(params: &K::Params, inputs: Vec<(&str, Artifact)>, seed: u64) -> Outputs {
     K::validate(params).unwrap();
     let ctx = Context::for_test(inputs.into_iter().map(|(k, v)| (k.to_string(), v)), seed);
-    K::run(params, &ctx).unwrap()
+    let mut out = K::run(params, &ctx).unwrap();
+    // Tables the stage wrote in parts (`Context::table_writer`), decoded.
+    for port in ctx.written_outputs() {
+        let bytes = ctx.take_written(&port).unwrap();
+        let (table, _) = engine::artifact::parquet_to_table(bytes).unwrap();
+        out.insert(port, Artifact::Table(table));
+    }
+    out
 }
 
 fn fails<K: StageKind>(params: &K::Params, inputs: Vec<(&str, Artifact)>) -> String {
