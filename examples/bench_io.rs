@@ -50,7 +50,8 @@ fn main() {
             _ => SCORES,
         };
         let (write, encoded) = best(5, || table_to_parquet(&table, &ty).unwrap());
-        let (read, _) = best(5, || TableFile::from_bytes(bytes.clone()).unwrap().read_all().unwrap());
+        let (read, _) =
+            best(5, || TableFile::from_bytes(bytes.clone()).unwrap().read_all().unwrap());
         let (read_structs, rows) = best(5, || {
             let t = TableFile::from_bytes(bytes.clone()).unwrap().read_all().unwrap();
             match kind {

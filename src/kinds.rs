@@ -2,8 +2,8 @@
 //! on files, outside any pipeline and cache).
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use anyhow::{Context as _, Result};
@@ -295,7 +295,9 @@ pub fn exec(
             (Some(a), None) => {
                 let tmp = temp_in(out_dir)?;
                 match artifact::encode_into(a, &port.ty, std::io::BufWriter::new(tmp)) {
-                    Ok(w) => w.into_inner().map_err(|e| anyhow::anyhow!("cannot write `{}`: {}", path.display(), e.error()))?,
+                    Ok(w) => w.into_inner().map_err(|e| {
+                        anyhow::anyhow!("cannot write `{}`: {}", path.display(), e.error())
+                    })?,
                     Err(e) => {
                         eprintln!(
                             "error: output `{}`: {}",

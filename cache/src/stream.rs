@@ -28,7 +28,10 @@ pub struct ObjectWriter {
 
 impl std::fmt::Debug for ObjectWriter {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ObjectWriter").field("path", &self.file.path()).field("len", &self.len).finish()
+        f.debug_struct("ObjectWriter")
+            .field("path", &self.file.path())
+            .field("len", &self.len)
+            .finish()
     }
 }
 
@@ -36,8 +39,10 @@ impl Cache {
     /// Starts writing an object whose bytes are not all in memory at once.
     pub fn object_writer(&self) -> Result<ObjectWriter, CacheError> {
         let tmp = self.tmp_dir();
-        let file =
-            tempfile::Builder::new().prefix("w-").tempfile_in(&tmp).map_err(CacheError::io(&tmp))?;
+        let file = tempfile::Builder::new()
+            .prefix("w-")
+            .tempfile_in(&tmp)
+            .map_err(CacheError::io(&tmp))?;
         Ok(ObjectWriter {
             cache: self.clone(),
             file,

@@ -496,7 +496,8 @@ fn streamed_objects_are_the_objects_put_whole() {
     use std::io::{Read, Write};
     let dir = tempfile::tempdir().unwrap();
     let cache = Cache::open(dir.path()).unwrap();
-    let big: Vec<u8> = (0..3_000_017u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    let big: Vec<u8> =
+        (0..3_000_017u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
     for bytes in [&b""[..], b"hello", &big] {
         // Written in uneven pieces, some larger than the writer's buffer.
         let mut w = cache.object_writer().unwrap();

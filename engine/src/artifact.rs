@@ -27,7 +27,9 @@ use std::sync::Arc;
 use arrow::array::{Array, ArrayRef, AsArray, OffsetSizeTrait, RecordBatch};
 use arrow::datatypes::{DataType, Field, FieldRef, Schema, SchemaRef};
 use bytes::Bytes;
-use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
+};
 use parquet::arrow::arrow_writer::{compute_leaves, ArrowRowGroupWriterFactory};
 use parquet::arrow::{ArrowWriter, ProjectionMask};
 use parquet::basic::{Compression, ZstdLevel};
@@ -532,7 +534,9 @@ impl TableFile {
 /// The plain type for values of `dt` (see the module docs).
 fn canonical_type(dt: &DataType) -> DataType {
     match dt {
-        DataType::List(f) | DataType::LargeList(f) | DataType::ListView(f)
+        DataType::List(f)
+        | DataType::LargeList(f)
+        | DataType::ListView(f)
         | DataType::LargeListView(f) => DataType::List(canonical_field(f)),
         DataType::FixedSizeList(f, n) => DataType::FixedSizeList(canonical_field(f), *n),
         DataType::LargeUtf8 | DataType::Utf8View => DataType::Utf8,
@@ -857,8 +861,8 @@ mod tests {
     /// one `ArrowWriter` fed the whole table.
     fn plain_arrow_writer(batch: &RecordBatch) -> Vec<u8> {
         let mut out = Vec::new();
-        let mut w = ArrowWriter::try_new(&mut out, batch.schema(), Some(writer_properties(&T)))
-            .unwrap();
+        let mut w =
+            ArrowWriter::try_new(&mut out, batch.schema(), Some(writer_properties(&T))).unwrap();
         w.write(batch).unwrap();
         w.close().unwrap();
         out
@@ -949,7 +953,10 @@ mod tests {
         assert_eq!(a.num_rows(), first);
         assert_eq!(a, batch.slice(0, first).with_schema(file.schema().clone()).unwrap());
         assert_eq!(b.num_rows(), 900 - first);
-        assert_eq!(file.read_all().unwrap(), batch.clone().with_schema(file.schema().clone()).unwrap());
+        assert_eq!(
+            file.read_all().unwrap(),
+            batch.clone().with_schema(file.schema().clone()).unwrap()
+        );
         assert_eq!(file.schema().metadata().get("resolution").map(String::as_str), Some("32"));
     }
 

@@ -458,9 +458,12 @@ fn run_one(
                 )]));
             };
             let bad_input = |e: CacheError| match e {
-                CacheError::Corrupt { digest, path } | CacheError::MissingObject { digest, path } => {
-                    Ok(Outcome::BadInput { producer: src.stage, digest, path: path.display().to_string() })
-                }
+                CacheError::Corrupt { digest, path }
+                | CacheError::MissingObject { digest, path } => Ok(Outcome::BadInput {
+                    producer: src.stage,
+                    digest,
+                    path: path.display().to_string(),
+                }),
                 e => Err(e),
             };
             let undecodable = |e: artifact::ArtifactError| {

@@ -516,8 +516,7 @@ impl TableWriter<'_> {
     /// Completes the table; the engine stores it as the output.
     pub fn finish(self) -> Result<(), StageError> {
         let port = self.port.clone();
-        let fail =
-            |message: String| StageError::failed(format!("output `{port}`: {message}"));
+        let fail = |message: String| StageError::failed(format!("output `{port}`: {message}"));
         let out =
             self.encoder.finish().map_err(|e| fail(crate::exec::error_chain(&e).join(": ")))?;
         out.finish().map_err(|e| fail(e.to_string()))?;

@@ -99,8 +99,7 @@ fn check(table: &str, batch: &RecordBatch, e: &Value, name: &str) -> Result<(), 
         "scores" => {
             let got = scores::from_table(batch).map_err(|x| x.to_string())?;
             let s = &e["scores"];
-            let want: Vec<(u32, f64)> =
-                u32s(&s["id"]).into_iter().zip(f64s(&s["score"])).collect();
+            let want: Vec<(u32, f64)> = u32s(&s["id"]).into_iter().zip(f64s(&s["score"])).collect();
             assert_eq!(got, want, "{name}");
             if let Some(reason) = batch.column_by_name("reason") {
                 assert_eq!(strings(reason.as_ref()), expected_strings(&s["reason"]), "{name}");
@@ -157,7 +156,11 @@ fn every_fixture_reads_whole_and_by_row_group() {
         .map(|f| f.unwrap().file_name().to_string_lossy().into_owned())
         .filter(|n| n.ends_with(".parquet"))
         .collect();
-    assert_eq!(on_disk, files.keys().cloned().collect::<BTreeSet<_>>(), "expected.json lists every file");
+    assert_eq!(
+        on_disk,
+        files.keys().cloned().collect::<BTreeSet<_>>(),
+        "expected.json lists every file"
+    );
     let mut all_codecs = BTreeSet::new();
     let mut several_groups = 0;
     for (name, info) in files {
@@ -194,10 +197,11 @@ fn every_fixture_reads_whole_and_by_row_group() {
             }
         }
     }
-    let want: BTreeSet<String> = ["BROTLI", "GZIP", "LZ4", "LZ4_RAW", "SNAPPY", "UNCOMPRESSED", "ZSTD"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+    let want: BTreeSet<String> =
+        ["BROTLI", "GZIP", "LZ4", "LZ4_RAW", "SNAPPY", "UNCOMPRESSED", "ZSTD"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
     assert_eq!(all_codecs, want, "every codec");
     assert!(several_groups >= 5, "only {several_groups} files with several row groups");
 }
@@ -208,7 +212,10 @@ fn fixtures_cover_every_writer_codec_and_layout() {
     let files = e["files"].as_object().unwrap();
     let has = |writer: &str, table: &str, codec: &str| {
         files.values().any(|i| {
-            i["writer"] == writer && i["table"] == table && i["codec"] == codec && i.get("layout").is_none()
+            i["writer"] == writer
+                && i["table"] == table
+                && i["codec"] == codec
+                && i.get("layout").is_none()
         })
     };
     for writer in ["pyarrow", "polars", "duckdb"] {
@@ -220,7 +227,18 @@ fn fixtures_cover_every_writer_codec_and_layout() {
     }
     let layouts: BTreeSet<&str> =
         files.values().filter_map(|i| i.get("layout").and_then(Value::as_str)).collect();
-    for l in ["scores-plain", "meshes-plain", "meshes-rowgroups", "meshes-large", "meshes-v2", "meshes-bss", "voxels-binary", "voxels-large-binary", "density", "density-rowgroups-plain"] {
+    for l in [
+        "scores-plain",
+        "meshes-plain",
+        "meshes-rowgroups",
+        "meshes-large",
+        "meshes-v2",
+        "meshes-bss",
+        "voxels-binary",
+        "voxels-large-binary",
+        "density",
+        "density-rowgroups-plain",
+    ] {
         assert!(layouts.contains(l), "no layout {l}");
     }
     // The large layouts arrive as plain lists: they were large in the file (pyarrow's and

@@ -108,6 +108,9 @@ fn nulls_where_values_are_needed_are_refused_with_column_and_row() {
     assert_eq!(r.code, 1, "{}", r.stderr);
     assert!(r.stderr.contains("input `voxels`: row 1: id is null"), "{}", r.stderr);
     for out in ["a", "b", "c"] {
-        assert!(!p.join(out).join("meshes.parquet").exists() && !p.join(out).join("scores.parquet").exists());
+        assert!(
+            !p.join(out).join("meshes.parquet").exists()
+                && !p.join(out).join("scores.parquet").exists()
+        );
     }
 }

@@ -249,12 +249,14 @@ impl<'a> VoxelsView<'a> {
                 GridColumn::Occupancy { array: column.as_ref() }
             }
             (None, Some(column)) => {
-                let wrong = || VoxelsError::WrongType {
+                let wrong = || {
+                    VoxelsError::WrongType {
                     column: "density",
                     found: column.data_type().to_string(),
                     expected: format!(
                         "FixedSizeList({cells} x Float32) (or List of {cells} Float32) for resolution {n}"
                     ),
+                }
                 };
                 let (values, offsets) = match column.data_type() {
                     DataType::FixedSizeList(_, len) if *len as usize == cells => {
