@@ -101,7 +101,7 @@ fn main() {
         rows.push(t.train_step(&data, &config).expect("step"));
         if t.iteration.is_multiple_of(every) || t.iteration == iterations {
             let n = rows.len() as f64;
-            let mean = |f: fn(&gan::train::LogRow) -> f64| rows.iter().map(f).sum::<f64>() / n;
+            let mean = |f: fn(&gan::LogRow) -> f64| rows.iter().map(f).sum::<f64>() / n;
             let updated = rows.iter().filter(|r| r.d_updated).count();
             let sampled = t.sample(samples, 16, seed).expect("sample");
             // The same noise through the generator in training mode (batch statistics).

@@ -1,44 +1,38 @@
-//! The stage kinds, one per file, and the registry that lists them. The domain code they wrap
-//! lives in the crates beside this one (`geometry`, `grasp`, `gan`).
+//! The stage kinds, one per file, grouped in one folder per model family (`gan/`,
+//! `geometry/`), and the registry that lists them. What several families use stays at the top:
+//! the artifact tables (`artifacts/`), the evaluation kinds (`histogram`, `summary`, with
+//! `series` and `fonts`), the training kinds' engine side (`training`) and the test kinds. A
+//! family never imports another family's stage files for shared machinery; the domain code
+//! lives in the crates beside this one (`geometry`, `grasp`, `train`, `gan`).
 
 pub mod artifacts;
-pub mod components;
-pub mod csg_prior;
-pub mod ferrari_canny;
 pub mod fonts;
-pub mod grasp_quality;
+pub mod gan;
+pub mod geometry;
 pub mod histogram;
-pub mod load_meshes;
-pub mod pg_finetune;
-pub mod quality;
-pub mod remesh;
-pub mod render;
-pub mod sample;
 mod series;
 pub mod summary;
-pub mod thin_objects;
-pub mod train_gan;
-pub mod voxelize;
+pub mod training;
 
 use engine::Registry;
 
 /// Every stage kind, in one table. Adding a kind adds one line here.
 pub fn registry() -> Registry {
     let mut r = Registry::default();
-    r.register::<ferrari_canny::FerrariCanny>();
-    r.register::<grasp_quality::GraspQuality>();
-    r.register::<components::Components>();
-    r.register::<csg_prior::CsgPrior>();
+    r.register::<geometry::ferrari_canny::FerrariCanny>();
+    r.register::<geometry::grasp_quality::GraspQuality>();
+    r.register::<geometry::components::Components>();
+    r.register::<geometry::csg_prior::CsgPrior>();
     r.register::<histogram::Histogram>();
-    r.register::<load_meshes::LoadMeshes>();
-    r.register::<remesh::Remesh>();
-    r.register::<render::Render>();
-    r.register::<pg_finetune::PgFinetune>();
-    r.register::<sample::Sample>();
-    r.register::<train_gan::TrainGan>();
+    r.register::<geometry::load_meshes::LoadMeshes>();
+    r.register::<geometry::remesh::Remesh>();
+    r.register::<geometry::render::Render>();
+    r.register::<gan::pg_finetune::PgFinetune>();
+    r.register::<gan::sample::Sample>();
+    r.register::<gan::train_gan::TrainGan>();
     r.register::<summary::Summary>();
-    r.register::<thin_objects::ThinObjects>();
-    r.register::<voxelize::Voxelize>();
+    r.register::<geometry::thin_objects::ThinObjects>();
+    r.register::<geometry::voxelize::Voxelize>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
     r

@@ -11,9 +11,9 @@ use arrow::datatypes::{Float64Type, UInt32Type, UInt64Type};
 use engine::{Artifact, Context, Outputs, ProgressSink, ResumeStore, StageKind};
 use geometry::Grid;
 use stages::artifacts::voxels::Voxels;
-use stages::pg_finetune::{PgFinetune, PgFinetuneParams};
-use stages::sample::{Sample, SampleParams};
-use stages::train_gan::{TrainGan, TrainGanParams};
+use stages::gan::pg_finetune::{PgFinetune, PgFinetuneParams};
+use stages::gan::sample::{Sample, SampleParams};
+use stages::gan::train_gan::{TrainGan, TrainGanParams};
 
 const RES: usize = 16;
 
@@ -147,7 +147,7 @@ fn parameters_are_checked_by_name() {
         serde_json::json!({ "quality": { "kind": "occupancy", "threshold": 0.3 } }),
     )
     .unwrap();
-    assert_eq!(p.quality, stages::quality::Quality::Occupancy { threshold: 0.3 });
+    assert_eq!(p.quality, stages::gan::quality::Quality::Occupancy { threshold: 0.3 });
     let err = serde_json::from_value::<PgFinetuneParams>(
         serde_json::json!({ "quality": { "kind": "beauty" } }),
     )

@@ -1,10 +1,12 @@
 //! The 3D-DCGAN of *Adversarial Object Generation* (Jiang et al.) on candle: generator and
 //! discriminator of the paper with configurable sizes, 5-D batch norm, minibatch
-//! discrimination, Adam, seeded initialization and noise, training, the policy-gradient
-//! finetune (the paper's Algorithm 1), sampling, and safetensors checkpoints that resume
-//! exactly.
+//! discrimination, training, the policy-gradient finetune (the paper's Algorithm 1), sampling,
+//! and safetensors checkpoints that resume exactly.
 //!
-//! The 3-D (transposed) convolutions come from the `conv3d` crate.
+//! The 3-D (transposed) convolutions come from the `conv3d` crate; what every trained model
+//! shares (seeded streams and initialization by variable name, Adam, the stable BCE,
+//! safetensors writing, the resumable driver) from the `train` crate, re-exported here as
+//! [`rng`], [`adam`] and [`loss`].
 //!
 //! # Checkpoint tensors
 //!
@@ -30,23 +32,22 @@
 //! discriminator's can be fewer because of the accuracy gate) and `seed`.
 //! [`Architecture::tensor_shapes`] lists the model tensors for any architecture.
 
-pub mod adam;
 pub mod arch;
 pub mod batchnorm;
 pub mod checkpoint;
-mod cpu;
 pub mod data;
-pub mod loss;
 pub mod mbd;
 pub mod model;
-pub mod rng;
-pub mod train;
+pub mod trainer;
+
+use ::train::cpu;
+pub use ::train::{adam, loss, rng};
 
 pub use arch::Architecture;
 pub use candle_core::Device;
 pub use checkpoint::Checkpoint;
 pub use data::Dataset;
-pub use train::{LogRow, Objective, TrainConfig, Trainer};
+pub use trainer::{LogRow, Objective, TrainConfig, Trainer};
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]
@@ -63,6 +64,15 @@ pub enum GanError {
     Data(String),
     #[error("non-finite {what} at iteration {iteration}; training stopped")]
     NonFinite { what: &'static str, iteration: u64 },
+}
+
+impl From<::train::Error> for GanError {
+    fn from(e: ::train::Error) -> Self {
+        match e {
+            ::train::Error::Candle(e) => GanError::Candle(e),
+            ::train::Error::Checkpoint(m) => GanError::Checkpoint(m),
+        }
+    }
 }
 
 pub type Result<T> = std::result::Result<T, GanError>;

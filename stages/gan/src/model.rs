@@ -9,7 +9,7 @@ use conv3d::{conv3d, conv_transpose3d, Conv3dParams, ConvTranspose3dParams};
 use crate::arch::Architecture;
 use crate::batchnorm::{Activation, BatchNorm};
 use crate::mbd::MinibatchDiscrimination;
-use crate::rng;
+use train::Init;
 
 const DOWN: Conv3dParams = Conv3dParams { stride: 2, padding: 1 };
 const UP: ConvTranspose3dParams =
@@ -22,32 +22,12 @@ pub enum Mode {
     Eval,
 }
 
-/// Creates variables with their seeded initial values and records them by name.
-struct Builder<'a> {
-    seed: u64,
-    device: &'a Device,
-    vars: Vec<(String, Var)>,
+/// The seeded variable builder of `train`, with the batch-norm layer on top.
+trait BatchNormInit {
+    fn batch_norm(&mut self, prefix: &str, c: usize) -> Result<(String, BatchNorm)>;
 }
 
-impl Builder<'_> {
-    fn normal(&mut self, name: &str, shape: &[usize], mean: f32, std: f32) -> Result<Var> {
-        let n = shape.iter().product();
-        let values =
-            rng::normal(&mut rng::stream(self.seed, &format!("init/{name}"), 0), n, mean, std);
-        self.add(name, Tensor::from_vec(values, shape, self.device)?)
-    }
-
-    fn constant(&mut self, name: &str, shape: &[usize], value: f32) -> Result<Var> {
-        let t = (Tensor::ones(shape, DType::F32, self.device)? * value as f64)?;
-        self.add(name, t)
-    }
-
-    fn add(&mut self, name: &str, t: Tensor) -> Result<Var> {
-        let v = Var::from_tensor(&t)?;
-        self.vars.push((name.to_string(), v.clone()));
-        Ok(v)
-    }
-
+impl BatchNormInit for Init<'_> {
     fn batch_norm(&mut self, prefix: &str, c: usize) -> Result<(String, BatchNorm)> {
         let gamma = self.normal(&format!("{prefix}.weight"), &[c], 1.0, 0.02)?;
         let beta = self.constant(&format!("{prefix}.bias"), &[c], 0.0)?;
@@ -111,7 +91,7 @@ pub struct Generator {
 
 impl Generator {
     pub fn new(arch: &Architecture, seed: u64, device: &Device) -> Result<Self> {
-        let mut b = Builder { seed, device, vars: Vec::new() };
+        let mut b = Init::new(seed, device);
         let g = &arch.g_widths;
         let l = arch.layers();
         let k = crate::arch::KERNEL;
@@ -193,7 +173,7 @@ enum Norm {
 
 impl Discriminator {
     pub fn new(arch: &Architecture, seed: u64, device: &Device) -> Result<Self> {
-        let mut b = Builder { seed, device, vars: Vec::new() };
+        let mut b = Init::new(seed, device);
         let d = &arch.d_widths;
         let k = crate::arch::KERNEL;
         let mut convs = Vec::new();

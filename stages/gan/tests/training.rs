@@ -163,10 +163,10 @@ fn policy_gradient_moves_the_quality_the_requested_way() {
 
 #[test]
 fn weights_follow_the_spec() {
-    let w = gan::train::pg_weights(&[1.0, 2.0, 3.0], Objective::Minimize);
+    let w = gan::trainer::pg_weights(&[1.0, 2.0, 3.0], Objective::Minimize);
     // z = (−1.22, 0, 1.22): 1 − z = (2.22, 1, −0.22) clipped to [0, 2].
     assert_eq!(w, vec![2.0, 1.0, 0.0]);
-    let w = gan::train::pg_weights(&[1.0, 2.0, 4.0], Objective::Maximize);
+    let w = gan::trainer::pg_weights(&[1.0, 2.0, 4.0], Objective::Maximize);
     let (mean, std) = (
         7.0 / 3.0,
         ((4.0 / 3.0f64).powi(2) + (1.0 / 3.0f64).powi(2) + (5.0 / 3.0f64).powi(2)) / 3.0,
@@ -178,7 +178,7 @@ fn weights_follow_the_spec() {
             && (w[2] - (1.0 + z[2]).min(2.0)).abs() < 1e-12,
         "{w:?}"
     );
-    assert_eq!(gan::train::pg_weights(&[4.0, 4.0], Objective::Minimize), vec![1.0, 1.0]);
+    assert_eq!(gan::trainer::pg_weights(&[4.0, 4.0], Objective::Minimize), vec![1.0, 1.0]);
 }
 
 #[test]

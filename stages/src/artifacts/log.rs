@@ -15,8 +15,8 @@
 
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, BooleanArray, Float64Array, UInt64Array};
-use arrow::datatypes::{DataType, Field, Schema};
+use arrow::array::{Array, ArrayRef, AsArray, BooleanArray, Float64Array, UInt64Array};
+use arrow::datatypes::{DataType, Field, Float64Type, Schema, UInt64Type};
 use arrow::record_batch::RecordBatch;
 use gan::LogRow;
 
@@ -51,4 +51,72 @@ pub fn log_table(
         columns.push(Arc::new(Float64Array::from_iter(rows.iter().map(|r| r.quality_std))));
     }
     RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)
+}
+
+/// The rows of a log table of [`log_table`] (`seconds` is not in the table and reads as 0).
+pub fn log_rows(t: &RecordBatch) -> Result<Vec<LogRow>, String> {
+    let column = |name: &str| t.column_by_name(name).ok_or(format!("its log has no `{name}`"));
+    let f64s = |name: &str| -> Result<Vec<Option<f64>>, String> {
+        let c = column(name)?;
+        let c = c.as_primitive_opt::<Float64Type>().ok_or(format!("`{name}` is not float64"))?;
+        Ok(c.iter().collect())
+    };
+    let required = |name: &str| -> Result<Vec<f64>, String> {
+        f64s(name)?.into_iter().map(|v| v.ok_or(format!("`{name}` has a null"))).collect()
+    };
+    let iteration = column("iteration")?
+        .as_primitive_opt::<UInt64Type>()
+        .ok_or("`iteration` is not uint64")?
+        .values()
+        .to_vec();
+    let updated = column("d_updated")?;
+    let updated = updated.as_boolean_opt().ok_or("`d_updated` is not bool")?;
+    let (loss_d, loss_g) = (required("loss_d")?, required("loss_g")?);
+    let (d_real, d_fake) = (required("d_real")?, required("d_fake")?);
+    let quality_mean = f64s("quality_mean")?;
+    let quality_std = if t.column_by_name("quality_std").is_some() {
+        f64s("quality_std")?
+    } else {
+        vec![None; t.num_rows()]
+    };
+    Ok((0..t.num_rows())
+        .map(|i| LogRow {
+            iteration: iteration[i],
+            loss_d: loss_d[i],
+            loss_g: loss_g[i],
+            d_real: d_real[i],
+            d_fake: d_fake[i],
+            d_updated: updated.is_valid(i) && updated.value(i),
+            quality_mean: quality_mean[i],
+            quality_std: quality_std[i],
+            seconds: 0.0,
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_come_back_from_the_table_exactly() {
+        let rows: Vec<LogRow> = (1..=3u64)
+            .map(|i| LogRow {
+                iteration: i + 10,
+                loss_d: 1.0 / i as f64,
+                loss_g: std::f64::consts::PI * i as f64,
+                d_real: 0.1 + 1e-17 * i as f64,
+                d_fake: -0.0,
+                d_updated: i % 2 == 0,
+                quality_mean: (i > 1).then_some(i as f64 / 7.0),
+                quality_std: Some(f64::MIN_POSITIVE),
+                seconds: 0.0,
+            })
+            .collect();
+        let back = log_rows(&log_table(&rows, true).unwrap()).unwrap();
+        assert_eq!(back, rows);
+        let back = log_rows(&log_table(&rows, false).unwrap()).unwrap();
+        assert!(back.iter().all(|r| r.quality_std.is_none()));
+        assert_eq!(back[1].quality_mean, rows[1].quality_mean);
+    }
 }

@@ -1,6 +1,6 @@
-//! Seeded random sources. candle's CPU generator cannot be seeded, so every random number of
-//! the crate (initial weights, noise, batch order) comes from a ChaCha8 stream keyed by blake3
-//! over (stage seed, stream name, index). A stream per (purpose, iteration) makes every draw
+//! Seeded random sources. candle's CPU generator cannot be seeded, so every random number of a
+//! model (initial weights, noise, batch order) comes from a ChaCha8 stream keyed by blake3 over
+//! (stage seed, stream name, index). A stream per (purpose, iteration) makes every draw
 //! derivable from the seed and the iteration alone, which is what makes resuming exact.
 
 use rand::{Rng, SeedableRng};
@@ -11,6 +11,8 @@ use rand_distr::{Distribution, Normal};
 /// at `index` (the iteration, or 0).
 pub fn stream(seed: u64, stream: &str, index: u64) -> ChaCha8Rng {
     let mut h = blake3::Hasher::new();
+    // The domain string predates this crate (the streams began in `gan`); every stored
+    // checkpoint and sample depends on it, so it stays.
     h.update(b"pipeline/gan/rng/v1\0");
     h.update(&seed.to_le_bytes());
     h.update(stream.as_bytes());

@@ -8,9 +8,10 @@ use geometry::Grid;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::read_checkpoint;
 use crate::artifacts::voxels::Voxels;
 use crate::artifacts::{CHECKPOINT, VOXELS};
-use crate::train_gan::{read_checkpoint, DeviceKind};
+use crate::training::DeviceKind;
 
 /// The `sample` kind.
 pub struct Sample;

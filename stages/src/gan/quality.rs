@@ -19,7 +19,7 @@ use geometry::remesh::remesh;
 use geometry::Grid;
 use grasp::{evaluate_object, GraspParams};
 
-use crate::remesh::RemeshStageParams;
+use crate::geometry::remesh::RemeshStageParams;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 

@@ -11,11 +11,10 @@ use geometry::Grid;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::quality::Quality;
+use super::{check_resolution, dataset, drive, read_checkpoint, validate_optimizer};
 use crate::artifacts::{CHECKPOINT, LOG, VOXELS};
-use crate::quality::Quality;
-use crate::train_gan::{
-    check_resolution, dataset, drive, read_checkpoint, validate_optimizer, DeviceKind,
-};
+use crate::training::DeviceKind;
 
 /// The `pg_finetune` kind.
 pub struct PgFinetune;

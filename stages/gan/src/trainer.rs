@@ -12,13 +12,15 @@ use std::time::Instant;
 use candle_core::{Device, Tensor, Var};
 use rayon::prelude::*;
 
-use crate::adam::{Adam, AdamConfig};
+use train::checkpoint::{put, take};
+use train::loss::{bce_with_logits, weighted_neg_log_sigmoid};
+use train::{rng, Adam, AdamConfig};
+
 use crate::arch::Architecture;
 use crate::checkpoint::Checkpoint;
 use crate::data::Dataset;
-use crate::loss::{bce_with_logits, weighted_neg_log_sigmoid};
 use crate::model::{Discriminator, Generator, Mode};
-use crate::{rng, GanError, Result};
+use crate::{GanError, Result};
 
 /// The optimizer settings of a run (the spec's defaults in [`Default`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -156,37 +158,21 @@ impl Trainer {
     /// Sets every tensor, step count and the iteration from `ck` (of this architecture).
     fn load(&mut self, ck: &Checkpoint) -> Result<()> {
         let device = self.device.clone();
-        let take = |name: &str, want: &[usize]| -> Result<Tensor> {
-            let (shape, values) = ck
-                .tensors
-                .get(name)
-                .ok_or_else(|| GanError::Checkpoint(format!("tensor `{name}` is missing")))?;
-            if shape != want {
-                return Err(GanError::Checkpoint(format!(
-                    "tensor `{name}` has shape {shape:?} but the architecture needs {want:?}"
-                )));
-            }
-            Ok(Tensor::from_vec(values.clone(), shape.as_slice(), &device)?)
-        };
+        let get =
+            |name: &str, want: &[usize]| take(&ck.tensors, name, want, &device, "the architecture");
         for (name, var) in self.generator.vars.iter().chain(&self.discriminator.vars) {
-            var.set(&take(name, var.as_tensor().dims())?)?;
+            var.set(&get(name, var.as_tensor().dims())?)?;
         }
         for (name, buf) in self.generator.buffers() {
-            let v = take(&name, buf.dims())?;
+            let v = get(&name, buf.dims())?;
             self.generator.set_buffer(&name, v);
         }
         for (name, buf) in self.discriminator.buffers() {
-            let v = take(&name, buf.dims())?;
+            let v = get(&name, buf.dims())?;
             self.discriminator.set_buffer(&name, v);
         }
-        for adam in [&mut self.adam_g, &mut self.adam_d] {
-            for i in 0..adam.vars.len() {
-                let (name, var) = adam.vars[i].clone();
-                let m = take(&format!("adam.m.{name}"), var.as_tensor().dims())?;
-                let v = take(&format!("adam.v.{name}"), var.as_tensor().dims())?;
-                adam.set_moments(i, &m, &v)?;
-            }
-        }
+        self.adam_g.load_moments(&ck.tensors, "the architecture")?;
+        self.adam_d.load_moments(&ck.tensors, "the architecture")?;
         self.adam_g.step = ck.generator_steps;
         self.adam_d.step = ck.discriminator_steps;
         self.iteration = ck.iteration;
@@ -201,25 +187,15 @@ impl Trainer {
 
     pub fn checkpoint(&self) -> Result<Checkpoint> {
         let mut tensors = BTreeMap::new();
-        let mut put = |name: String, t: &Tensor| -> Result<()> {
-            let values = t.flatten_all()?.to_vec1::<f32>()?;
-            tensors.insert(name, (t.dims().to_vec(), values));
-            Ok(())
-        };
-        for (name, var) in self.generator.vars.iter().chain(&self.discriminator.vars) {
-            put(name.clone(), var.as_tensor())?;
+        for (name, var) in self.vars() {
+            put(&mut tensors, name.clone(), var.as_tensor())?;
         }
         for (name, buf) in self.generator.buffers().into_iter().chain(self.discriminator.buffers())
         {
-            put(name, &buf)?;
+            put(&mut tensors, name, &buf)?;
         }
-        for adam in [&self.adam_g, &self.adam_d] {
-            for ((name, var), mom) in adam.vars.iter().zip(&adam.moments) {
-                let (m, v) = mom.tensors(var.as_tensor())?;
-                put(format!("adam.m.{name}"), &m)?;
-                put(format!("adam.v.{name}"), &v)?;
-            }
-        }
+        self.adam_g.save_moments(&mut tensors)?;
+        self.adam_d.save_moments(&mut tensors)?;
         Ok(Checkpoint {
             architecture: self.arch.clone(),
             iteration: self.iteration,

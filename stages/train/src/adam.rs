@@ -12,6 +12,7 @@ use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, InplaceOp1, Layout, Result, Tensor, Var};
 use rayon::prelude::*;
 
+use crate::checkpoint::{self, Tensors};
 use crate::cpu;
 
 /// Hyper-parameters.
@@ -74,6 +75,29 @@ impl Adam {
         } else {
             Moments::Device { m: m.to_device(like.device())?, v: v.to_device(like.device())? }
         };
+        Ok(())
+    }
+
+    /// Adds both moments of every variable to a checkpoint's tensors, as `adam.m.<name>` and
+    /// `adam.v.<name>` (the step count is the model's to record in its metadata).
+    pub fn save_moments(&self, tensors: &mut Tensors) -> crate::Result<()> {
+        for ((name, var), mom) in self.vars.iter().zip(&self.moments) {
+            let (m, v) = mom.tensors(var.as_tensor())?;
+            checkpoint::put(tensors, format!("adam.m.{name}"), &m)?;
+            checkpoint::put(tensors, format!("adam.v.{name}"), &v)?;
+        }
+        Ok(())
+    }
+
+    /// Reads the moments [`Adam::save_moments`] wrote (each of its variable's shape).
+    pub fn load_moments(&mut self, tensors: &Tensors, what: &str) -> crate::Result<()> {
+        for i in 0..self.vars.len() {
+            let (name, var) = self.vars[i].clone();
+            let (dims, device) = (var.as_tensor().dims(), var.as_tensor().device());
+            let m = checkpoint::take(tensors, &format!("adam.m.{name}"), dims, device, what)?;
+            let v = checkpoint::take(tensors, &format!("adam.v.{name}"), dims, device, what)?;
+            self.set_moments(i, &m, &v)?;
+        }
         Ok(())
     }
 

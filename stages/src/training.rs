@@ -1,0 +1,70 @@
+//! What every training kind shares, whatever its model family: the `device` parameter and the
+//! engine's side of the `train` crate's resumable driver (a stage's [`Context`] as the driver's
+//! [`Host`]: saved state, save interval, progress).
+
+use std::time::Instant;
+
+use engine::{Context, ParamError, StageError};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use train::driver::Host;
+
+/// Where the networks run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceKind {
+    #[default]
+    Cpu,
+    /// candle's CUDA backend (GPU 0); needs the `cuda` cargo feature.
+    Cuda,
+}
+
+impl DeviceKind {
+    pub(crate) fn validate(self, path: &str) -> Result<(), ParamError> {
+        if self == DeviceKind::Cuda && !cfg!(feature = "cuda") {
+            return Err(ParamError::new(
+                path,
+                "device `cuda` needs a build with the `cuda` feature",
+            ));
+        }
+        Ok(())
+    }
+
+    pub(crate) fn device(self) -> Result<candle_core::Device, StageError> {
+        match self {
+            DeviceKind::Cpu => Ok(candle_core::Device::Cpu),
+            DeviceKind::Cuda => candle_core::Device::new_cuda(0).map_err(StageError::other),
+        }
+    }
+}
+
+/// A stage's context as the host of [`train::driver::drive`].
+pub(crate) struct EngineHost<'a>(pub &'a Context);
+
+impl Host for EngineHost<'_> {
+    type Error = StageError;
+
+    fn resume_state(&self) -> Option<Vec<u8>> {
+        self.0.resume_state()
+    }
+
+    fn save_due(&self, last_save: Instant) -> bool {
+        self.0.save_due(last_save)
+    }
+
+    fn save_state(&self, state: &[u8]) -> Result<(), StageError> {
+        self.0.save_state(state)
+    }
+
+    fn set_total(&self, total: u64) {
+        self.0.progress().set_total(total)
+    }
+
+    fn advance(&self, delta: u64) {
+        self.0.progress().advance(delta)
+    }
+
+    fn message(&self, text: &str) {
+        self.0.progress().message(text)
+    }
+}
