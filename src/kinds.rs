@@ -241,8 +241,13 @@ pub fn exec(
             ))
             .into());
         }
-        let bytes = std::fs::read(file).map_err(|e| Usage(format!("cannot read `{file}`: {e}")))?;
-        let digest = store.put_object(&bytes).context("cannot store the input")?;
+        // Copied into the scratch store piece by piece: a large table need not fit in memory.
+        let mut f =
+            std::fs::File::open(file).map_err(|e| Usage(format!("cannot read `{file}`: {e}")))?;
+        let mut writer = store.object_writer().context("cannot store the input")?;
+        std::io::copy(&mut f, &mut writer)
+            .map_err(|e| Usage(format!("cannot read `{file}`: {e}")))?;
+        let digest = writer.commit().context("cannot store the input")?;
         files.insert(port.to_string(), file.to_string());
         job_inputs.push(JobInput {
             name: port.to_string(),
@@ -296,10 +301,22 @@ pub fn exec(
             Form::Table => out_dir.join(format!("{}.parquet", port.name)),
             Form::File { extension } => out_dir.join(format!("{}.{extension}", port.name)),
         };
-        let bytes = store.get_object(digest).context("cannot read an output")?;
-        engine::exec::write_atomic(&path, &bytes)
+        let mut object = store.open_object(digest).context("cannot read an output")?;
+        let mut tmp = temp_in(out_dir)?;
+        std::io::copy(&mut object, &mut tmp)
+            .and_then(|_| tmp.as_file().sync_all())
+            .with_context(|| format!("cannot write `{}`", path.display()))?;
+        tmp.persist(&path)
+            .map_err(|e| e.error)
             .with_context(|| format!("cannot write `{}`", path.display()))?;
         out.line(&path.display().to_string());
     }
     Ok(exit::OK)
+}
+
+fn temp_in(dir: &Path) -> Result<tempfile::NamedTempFile> {
+    tempfile::Builder::new()
+        .prefix(".pipeline-")
+        .tempfile_in(dir)
+        .with_context(|| format!("cannot write into `{}`", dir.display()))
 }

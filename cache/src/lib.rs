@@ -55,6 +55,7 @@ mod lock;
 mod maintain;
 mod refs;
 mod store;
+mod stream;
 
 use std::fs::{self, File};
 use std::io::Read;
@@ -67,6 +68,7 @@ pub use error::CacheError;
 pub use lock::KeyLock;
 pub use maintain::{GcReport, VerifyReport};
 pub use store::{Lease, Store};
+pub use stream::ObjectWriter;
 
 /// The newest layout version this build reads and writes.
 pub const LAYOUT_VERSION: u32 = 1;

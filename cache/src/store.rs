@@ -8,8 +8,9 @@
 //! messages of [`CacheError`].
 
 use std::fmt;
+use std::fs::File;
 
-use crate::{Cache, CacheError, Digest, Entry};
+use crate::{Cache, CacheError, Digest, Entry, ObjectWriter};
 
 /// The right to compute one key, held until dropped (see [`Store::lease`]).
 pub struct Lease(#[allow(dead_code)] Box<dyn Send + Sync>);
@@ -39,6 +40,11 @@ pub trait Store: Send + Sync {
     fn put_object(&self, bytes: &[u8]) -> Result<Digest, CacheError>;
     /// The bytes of an object, checked against its digest.
     fn get_object(&self, digest: &Digest) -> Result<Vec<u8>, CacheError>;
+    /// An object too large to hold in memory, as an open file positioned at its start, after
+    /// its content was checked against its digest.
+    fn open_object(&self, digest: &Digest) -> Result<File, CacheError>;
+    /// Starts writing an object piece by piece; [`ObjectWriter::commit`] stores it.
+    fn object_writer(&self) -> Result<ObjectWriter, CacheError>;
     /// Whether an object is stored (its content is checked only when read).
     fn has_object(&self, digest: &Digest) -> Result<bool, CacheError>;
     /// The entry under `key`; a damaged one counts as absent.
@@ -79,6 +85,12 @@ impl Store for Cache {
     }
     fn get_object(&self, digest: &Digest) -> Result<Vec<u8>, CacheError> {
         Cache::get_object(self, digest)
+    }
+    fn open_object(&self, digest: &Digest) -> Result<File, CacheError> {
+        Cache::open_object(self, digest)
+    }
+    fn object_writer(&self) -> Result<ObjectWriter, CacheError> {
+        Cache::object_writer(self)
     }
     fn has_object(&self, digest: &Digest) -> Result<bool, CacheError> {
         Ok(Cache::has_object(self, digest))

@@ -11,9 +11,9 @@ use arrow::datatypes::{Float64Type, UInt32Type, UInt64Type};
 use engine::{Artifact, Context, Outputs, ProgressSink, ResumeStore, StageKind};
 use geometry::Grid;
 use stages::artifacts::voxels::Voxels;
-use stages::pg_finetune::{PgFinetune, PgFinetuneParams};
-use stages::sample::{Sample, SampleParams};
-use stages::train_gan::{TrainGan, TrainGanParams};
+use stages::gan::pg_finetune::{PgFinetune, PgFinetuneParams};
+use stages::gan::sample::{Sample, SampleParams};
+use stages::gan::train_gan::{TrainGan, TrainGanParams};
 
 const RES: usize = 16;
 
@@ -53,7 +53,14 @@ fn tiny(iterations: u64) -> TrainGanParams {
 fn run<K: StageKind>(params: &K::Params, inputs: Vec<(&str, Artifact)>, seed: u64) -> Outputs {
     K::validate(params).unwrap();
     let ctx = Context::for_test(inputs.into_iter().map(|(k, v)| (k.to_string(), v)), seed);
-    K::run(params, &ctx).unwrap()
+    let mut out = K::run(params, &ctx).unwrap();
+    // Tables the stage wrote in parts (`Context::table_writer`), decoded.
+    for port in ctx.written_outputs() {
+        let bytes = ctx.take_written(&port).unwrap();
+        let (table, _) = engine::artifact::parquet_to_table(bytes).unwrap();
+        out.insert(port, Artifact::Table(table));
+    }
+    out
 }
 
 fn fails<K: StageKind>(params: &K::Params, inputs: Vec<(&str, Artifact)>) -> String {
@@ -147,7 +154,7 @@ fn parameters_are_checked_by_name() {
         serde_json::json!({ "quality": { "kind": "occupancy", "threshold": 0.3 } }),
     )
     .unwrap();
-    assert_eq!(p.quality, stages::quality::Quality::Occupancy { threshold: 0.3 });
+    assert_eq!(p.quality, stages::gan::quality::Quality::Occupancy { threshold: 0.3 });
     let err = serde_json::from_value::<PgFinetuneParams>(
         serde_json::json!({ "quality": { "kind": "beauty" } }),
     )

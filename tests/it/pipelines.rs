@@ -18,7 +18,10 @@ fn every_shipped_pipeline_checks() {
     files.sort();
     let names: Vec<String> =
         files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["components.yaml", "grasp.yaml", "quick-seeds.yaml", "quick.yaml"]);
+    assert_eq!(
+        names,
+        ["components.yaml", "grasp.yaml", "quick-seeds.yaml", "quick.yaml", "video-data.yaml"]
+    );
     // The pipelines of recorded experiments that are not a shipped file with `--set`.
     let recorded: Vec<_> = std::fs::read_dir(root.join("docs/results"))
         .unwrap()
@@ -62,6 +65,17 @@ fn tiny_settings(extra: &[&str]) -> Vec<String> {
     sets.into_iter().flat_map(|s| ["--set".to_string(), s]).collect()
 }
 
+/// The grasp pipelines' quality settings for tiny runs: 8 prior objects, 2 grasps × 3 samples.
+const TINY_GRASP: [&str; 7] = [
+    "prior.count=8",
+    "pg.quality.grasp.grasps=2",
+    "pg.quality.grasp.samples=3",
+    "quality_pg.grasps=2",
+    "quality_pg.samples=3",
+    "quality_plain.grasps=2",
+    "quality_plain.samples=3",
+];
+
 /// Copies the shipped pipeline `file` into `p` and runs it, shrunk by `sets`, twice: the first
 /// run makes every output, the second executes nothing.
 fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
@@ -98,17 +112,8 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
 
 #[test]
 fn tiny_grasp_and_quick_pipelines_run_end_to_end() {
-    let grasp = [
-        "prior.count=8",
-        "pg.quality.grasp.grasps=2",
-        "pg.quality.grasp.samples=3",
-        "quality_pg.grasps=2",
-        "quality_pg.samples=3",
-        "quality_plain.grasps=2",
-        "quality_plain.samples=3",
-    ];
-    run_tiny(&Project::new(), "grasp.yaml", &tiny_settings(&grasp), "results/grasp");
-    run_tiny(&Project::new(), "quick.yaml", &tiny_settings(&grasp), "results/quick");
+    run_tiny(&Project::new(), "grasp.yaml", &tiny_settings(&TINY_GRASP), "results/grasp");
+    run_tiny(&Project::new(), "quick.yaml", &tiny_settings(&TINY_GRASP), "results/quick");
 }
 
 #[test]
@@ -139,16 +144,9 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     let p = Project::new();
     let file = "quick-seeds.yaml";
     p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
-    let sets = tiny_settings(&[
-        "prior.count=8",
-        "pg.quality.grasp.grasps=2",
-        "pg.quality.grasp.samples=3",
-        "quality_pg.grasps=2",
-        "quality_pg.samples=3",
-        "quality_plain.grasps=2",
-        "quality_plain.samples=3",
-        "effect.bootstrap=200",
-    ]);
+    let mut settings = TINY_GRASP.to_vec();
+    settings.push("effect.bootstrap=200");
+    let sets = tiny_settings(&settings);
     let mut args: Vec<&str> = vec!["run", file, "--json"];
     args.extend(sets.iter().map(String::as_str));
     let first = p.run(&args).ok();
@@ -166,4 +164,36 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     assert_eq!(scores.num_rows(), 9);
     assert!(scores.column_by_name("seed").is_some());
     assert!(p.join("results/quick-seeds/log_pg_3.parquet").exists());
+}
+
+#[test]
+fn tiny_video_data_pipeline_runs_end_to_end_twice() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let p = Project::new();
+    let file = "video-data.yaml";
+    p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
+    let mut args = vec!["run", file, "--json"];
+    let sets = ["train.sequences=2", "test_seen.sequences=2", "test_novel.sequences=2"];
+    let sets: Vec<String> = sets
+        .iter()
+        .chain(&["train.length=3", "test_seen.length=3", "test_novel.length=3"])
+        .map(|s| s.to_string())
+        .collect();
+    for s in &sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    let first = p.run(&args);
+    assert_eq!(first.code, 0, "{}\n{}", first.stderr, first.stdout);
+    assert_eq!(first.with_status("ran").len(), 3, "{}", first.stdout);
+    let second = p.run(&args);
+    assert_eq!(second.code, 0, "{}", second.stderr);
+    assert!(second.with_status("ran").is_empty(), "second run: {}", second.stdout);
+    for split in ["train", "test_seen", "test_novel"] {
+        let t = read_table(&p.join(&format!("results/video/frames_{split}.parquet")));
+        assert_eq!(t.num_rows(), 6, "{split}");
+        let columns: Vec<&str> =
+            t.schema_ref().fields().iter().map(|f| f.name().as_str()).collect();
+        assert_eq!(columns, ["seq_id", "t", "split", "image", "state", "action", "objects"]);
+        assert_eq!(t.schema_ref().metadata()["split"], split);
+    }
 }

@@ -10,12 +10,13 @@
 //! declared outputs, store the output objects, and write the entry last.
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use arrow::record_batch::RecordBatch;
-use cache::{CacheError, Digest, Entry, Store};
+use cache::{CacheError, Digest, Entry, ObjectWriter, Store};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -24,7 +25,9 @@ use crate::event::Status;
 use crate::fresh::key_document;
 use crate::key::KeyDocument;
 use crate::plan::{input_port, Plan};
-use crate::stage::{Artifact, Context, ProgressSink, ResumeStore, Stage};
+use crate::stage::{
+    Artifact, Context, Form, OutputFile, OutputSink, ProgressSink, ResumeStore, Stage,
+};
 
 /// One stage run, as it travels to whatever executes it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -161,7 +164,7 @@ fn attempt(
     }
     (env.on_start)();
     let started = Instant::now();
-    let artifacts = match load_inputs(job, kind, store.as_ref(), key)? {
+    let (artifacts, stored) = match load_inputs(job, kind, store.as_ref(), key)? {
         Ok(a) => a,
         Err(outcome) => return Ok(outcome),
     };
@@ -173,8 +176,13 @@ fn attempt(
         // Asked to recompute: start over rather than from an interrupted run's state.
         store.remove_partial(&key)?;
     }
+    let sink = Arc::new(StoreSink { store: Arc::clone(store), done: Arc::default() });
     let mut ctx =
-        Context::new(artifacts, doc.seed, env.progress.clone(), scratch.path().to_path_buf());
+        Context::new(artifacts, doc.seed, env.progress.clone(), scratch.path().to_path_buf())
+            .with_output_sink(Arc::clone(&sink) as Arc<dyn OutputSink>);
+    for (port, table) in stored {
+        ctx = ctx.with_stored_table(port, table);
+    }
     if let Some(every) = job.save_every {
         let resume = StoreResume { store: Arc::clone(store), key };
         ctx = ctx.with_resume(Arc::new(resume), every);
@@ -191,28 +199,50 @@ fn attempt(
             return failed(vec![format!("the stage panicked: {text} (this is a bug in pipeline)")]);
         }
     };
-    if let Some(extra) = outputs.keys().find(|k| !kind.outputs().iter().any(|p| p.name == *k)) {
+    // Each output goes to the store as it is encoded (tables row group by row group), or was
+    // written there by the stage already (`Context::table_writer`).
+    let written = ctx.written_outputs();
+    if let Some(extra) = outputs
+        .keys()
+        .chain(written.iter())
+        .find(|k| !kind.outputs().iter().any(|p| p.name == k.as_str()))
+    {
         return failed(vec![format!(
             "the stage returned an undeclared output `{extra}` (this is a bug in the stage kind)"
         )]);
     }
     let mut digests = BTreeMap::new();
     for port in kind.outputs() {
-        let Some(a) = outputs.get(port.name) else {
-            return failed(vec![format!(
-                "the stage returned no output `{}` (this is a bug in the stage kind)",
-                port.name
-            )]);
-        };
-        let bytes = match artifact::encode(a, &port.ty) {
-            Ok(b) => b,
-            Err(e) => {
-                let mut chain = vec![format!("output `{}`", port.name)];
-                chain.extend(error_chain(&e));
-                return failed(chain);
+        let digest = match (outputs.get(port.name), sink.take(port.name)) {
+            (Some(Artifact::File(bytes)), None) if matches!(port.ty.form, Form::File { .. }) => {
+                store.put_object(bytes)?
+            }
+            (Some(a), None) => {
+                let writer = store.object_writer()?;
+                match artifact::encode_into(a, &port.ty, writer) {
+                    Ok(w) => w.commit()?,
+                    Err(e) => {
+                        let mut chain = vec![format!("output `{}`", port.name)];
+                        chain.extend(error_chain(&e));
+                        return failed(chain);
+                    }
+                }
+            }
+            (None, Some(writer)) => writer.commit()?,
+            (Some(_), Some(_)) => {
+                return failed(vec![format!(
+                    "the stage both returned and wrote output `{}` (this is a bug in the stage kind)",
+                    port.name
+                )])
+            }
+            (None, None) => {
+                return failed(vec![format!(
+                    "the stage returned no output `{}` (this is a bug in the stage kind)",
+                    port.name
+                )])
             }
         };
-        digests.insert(port.name.to_string(), store.put_object(&bytes)?);
+        digests.insert(port.name.to_string(), digest);
     }
     let entry = Entry {
         key_document: doc.to_value(),
@@ -229,10 +259,12 @@ fn attempt(
     Ok(JobOutcome::Done { key, status: Status::Ran, outputs: digests })
 }
 
-type Inputs = BTreeMap<String, Arc<Artifact>>;
+type Inputs = (BTreeMap<String, Arc<Artifact>>, Vec<(String, artifact::TableFile)>);
 
-/// The decoded inputs by port (gathered members as one table), or the outcome that stops the
-/// job: a corrupt or missing object, or bytes that are not an artifact of the port's type.
+/// The decoded inputs by port (gathered members as one table) and the table inputs the kind
+/// reads in parts ([`Stage::streamed_inputs`]: left in their file, checked against the digest,
+/// decoded row group by row group), or the outcome that stops the job: a corrupt or missing
+/// object, or bytes that are not an artifact of the port's type.
 fn load_inputs(
     job: &Job,
     kind: &dyn Stage,
@@ -240,22 +272,41 @@ fn load_inputs(
     key: Digest,
 ) -> Result<Result<Inputs, JobOutcome>, CacheError> {
     let mut artifacts = BTreeMap::new();
-    let mut gathered: BTreeMap<&str, Vec<(&BTreeMap<String, Value>, RecordBatch)>> =
-        BTreeMap::new();
+    let mut stored = Vec::new();
+    let mut gathered: BTreeMap<&str, Vec<(&artifact::Tags, RecordBatch)>> = BTreeMap::new();
     for input in &job.inputs {
         let port = input.port.as_str();
         let Some(ty) = input_port(kind, port).map(|p| p.ty) else {
             let chain = vec![format!("kind `{}` has no input port `{port}`", kind.kind())];
             return Ok(Err(JobOutcome::Failed { key, chain }));
         };
+        let bad_input = |e: CacheError| match e {
+            CacheError::Corrupt { digest, path } | CacheError::MissingObject { digest, path } => {
+                let path = path.display().to_string();
+                Ok(Err(JobOutcome::BadInput { input: input.name.clone(), digest, path }))
+            }
+            e => Err(e),
+        };
+        let undecodable = |e: artifact::ArtifactError| {
+            let mut chain = vec![format!("input `{port}` (object {})", input.digest)];
+            chain.extend(error_chain(&e));
+            Ok(Err(JobOutcome::Undecodable { key, port: port.to_string(), chain }))
+        };
+        let streamed = kind.streamed_inputs().contains(&port);
+        if ty.form == Form::Table && streamed && input.tags.is_none() {
+            let file = match store.open_object(&input.digest) {
+                Ok(f) => f,
+                Err(e) => return bad_input(e),
+            };
+            match artifact::TableFile::open(file).and_then(|t| t.check_type(&ty).map(|()| t)) {
+                Ok(t) => stored.push((port.to_string(), t)),
+                Err(e) => return undecodable(e),
+            }
+            continue;
+        }
         let bytes = match store.get_object(&input.digest) {
             Ok(b) => b,
-            Err(CacheError::Corrupt { digest, path })
-            | Err(CacheError::MissingObject { digest, path }) => {
-                let path = path.display().to_string();
-                return Ok(Err(JobOutcome::BadInput { input: input.name.clone(), digest, path }));
-            }
-            Err(e) => return Err(e),
+            Err(e) => return bad_input(e),
         };
         match (artifact::decode(bytes, &ty), &input.tags) {
             (Ok(Artifact::Table(t)), Some(tags)) => {
@@ -264,11 +315,7 @@ fn load_inputs(
             (Ok(a), _) => {
                 artifacts.insert(port.to_string(), Arc::new(a));
             }
-            (Err(e), _) => {
-                let mut chain = vec![format!("input `{port}` (object {})", input.digest)];
-                chain.extend(error_chain(&e));
-                return Ok(Err(JobOutcome::Undecodable { key, port: port.to_string(), chain }));
-            }
+            (Err(e), _) => return undecodable(e),
         }
     }
     for (port, members) in gathered {
@@ -284,7 +331,51 @@ fn load_inputs(
             }
         }
     }
-    Ok(Ok(artifacts))
+    Ok(Ok((artifacts, stored)))
+}
+
+/// Where a stage's streamed outputs go: objects being written to the store, hashed as they are
+/// written, committed under their digest once the stage has succeeded (dropped, and so removed,
+/// when it fails).
+struct StoreSink {
+    store: Arc<dyn Store>,
+    done: Arc<Mutex<BTreeMap<String, ObjectWriter>>>,
+}
+
+impl StoreSink {
+    fn take(&self, port: &str) -> Option<ObjectWriter> {
+        self.done.lock().ok()?.remove(port)
+    }
+}
+
+impl OutputSink for StoreSink {
+    fn create(&self, port: &str) -> std::io::Result<Box<dyn OutputFile>> {
+        let writer = self.store.object_writer().map_err(std::io::Error::other)?;
+        Ok(Box::new(StoreFile { port: port.to_string(), writer, done: Arc::clone(&self.done) }))
+    }
+}
+
+struct StoreFile {
+    port: String,
+    writer: ObjectWriter,
+    done: Arc<Mutex<BTreeMap<String, ObjectWriter>>>,
+}
+
+impl Write for StoreFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.writer.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.writer.flush()
+    }
+}
+
+impl OutputFile for StoreFile {
+    fn finish(self: Box<Self>) -> std::io::Result<()> {
+        let mut done = self.done.lock().map_err(|_| std::io::Error::other("poisoned"))?;
+        done.insert(self.port, self.writer);
+        Ok(())
+    }
 }
 
 /// A stage's resumable state, kept in the store under its key (see [`Store::put_partial`]).

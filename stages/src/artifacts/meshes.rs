@@ -59,6 +59,19 @@ fn list_of_triples(item: DataType) -> DataType {
     DataType::List(Arc::new(Field::new_list_field(triple_type(item), false)))
 }
 
+/// The schema of a meshes table, with or without the `name` column.
+pub fn schema(with_names: bool) -> arrow::datatypes::SchemaRef {
+    let mut fields = vec![
+        Field::new("id", DataType::UInt32, false),
+        Field::new("vertices", vertices_type(), false),
+        Field::new("faces", faces_type(), false),
+    ];
+    if with_names {
+        fields.push(Field::new("name", DataType::Utf8, false));
+    }
+    Arc::new(Schema::new(fields))
+}
+
 /// The Arrow table of `meshes`, without a `name` column.
 pub fn to_table(meshes: &[(u32, Mesh)]) -> RecordBatch {
     build(meshes, None)
@@ -92,17 +105,11 @@ fn build(meshes: &[(u32, Mesh)], names: Option<&[String]>) -> RecordBatch {
             meshes.iter().flat_map(|(_, m)| m.faces.iter().flatten().copied()).collect::<Vec<_>>(),
         )),
     );
-    let mut fields = vec![
-        Field::new("id", DataType::UInt32, false),
-        Field::new("vertices", vertices_type(), false),
-        Field::new("faces", faces_type(), false),
-    ];
     let mut columns: Vec<ArrayRef> = vec![Arc::new(ids), vertices, faces];
     if let Some(names) = names {
-        fields.push(Field::new("name", DataType::Utf8, false));
         columns.push(Arc::new(StringArray::from_iter_values(names)));
     }
-    RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)
+    RecordBatch::try_new(schema(names.is_some()), columns)
         .expect("consistent columns: this is a bug in pipeline")
 }
 

@@ -1,4 +1,4 @@
-//! The one reader of `list<fixed_size_list<T, 3>>` columns (mesh vertices and faces, contact
+//! The one reader of `list<fixed_size_list<T, 3>>` (or `list<list<T>>` of threes) columns (mesh vertices and faces, contact
 //! points and normals): the offset arithmetic lives here once, right for sliced arrays.
 //!
 //! A sliced `ListArray` keeps its whole child and slices only its offsets, so a row's elements
@@ -7,25 +7,40 @@
 //! element `i` is values `3·i..3·i + 3` of its `values()`, with no offset to add.
 
 use arrow::array::{Array, ArrayRef, AsArray, FixedSizeListArray, ListArray, PrimitiveArray};
-use arrow::datatypes::ArrowPrimitiveType;
+use arrow::datatypes::{ArrowPrimitiveType, DataType};
 
-/// A `list<fixed_size_list<T, 3>>` column, checked once for its types.
+/// A `list<fixed_size_list<T, 3>>` column, checked once for its types. A `list<list<T>>` whose
+/// inner lists all hold three values (what tools without fixed-size lists write, DuckDB among
+/// them) reads the same; `large_list` arrives as `list` (the engine reads it so).
 pub(crate) struct Triples<'a, T: ArrowPrimitiveType> {
     list: &'a ListArray,
-    inner: &'a FixedSizeListArray,
     flat: &'a PrimitiveArray<T>,
+    inner: Inner<'a>,
+}
+
+enum Inner<'a> {
+    Fixed(&'a FixedSizeListArray),
+    /// Inner lists of any length, checked for three values each when a row is read.
+    List(&'a ListArray),
 }
 
 impl<'a, T: ArrowPrimitiveType> Triples<'a, T> {
-    /// `None` when `array` is not a list of fixed-size lists of three `T`.
+    /// `None` when `array` is not a list of triples of `T`.
     pub(crate) fn new(array: &'a ArrayRef) -> Option<Self> {
         let list = array.as_list_opt::<i32>()?;
-        let inner = list.values().as_fixed_size_list_opt()?;
-        if inner.value_length() != 3 {
-            return None;
-        }
-        let flat = inner.values().as_primitive_opt::<T>()?;
-        Some(Self { list, inner, flat })
+        let (inner, values) = match list.values().data_type() {
+            DataType::FixedSizeList(_, 3) => {
+                let inner = list.values().as_fixed_size_list();
+                (Inner::Fixed(inner), inner.values())
+            }
+            DataType::List(_) => {
+                let inner = list.values().as_list::<i32>();
+                (Inner::List(inner), inner.values())
+            }
+            _ => return None,
+        };
+        let flat = values.as_primitive_opt::<T>()?;
+        Some(Self { list, flat, inner })
     }
 
     /// The flat values of one row (three per element), or why they cannot be read.
@@ -35,12 +50,30 @@ impl<'a, T: ArrowPrimitiveType> Triples<'a, T> {
         }
         let offsets = self.list.value_offsets();
         let (start, end) = (offsets[row] as usize, offsets[row + 1] as usize);
-        if (start..end).any(|i| self.inner.is_null(i)) {
-            return Err("null element".into());
-        }
-        let (lo, hi) = (start * 3, end * 3);
-        if (lo..hi).any(|i| self.flat.is_null(i)) {
-            return Err("null coordinate".into());
+        let (lo, hi) = match self.inner {
+            Inner::Fixed(inner) => {
+                if let Some(i) = (start..end).find(|&i| inner.is_null(i)) {
+                    return Err(format!("null element {}", i - start));
+                }
+                // A fixed-size list's values are sliced with it: element i starts at value 3·i.
+                (start * 3, end * 3)
+            }
+            Inner::List(inner) => {
+                let inner_offsets = inner.value_offsets();
+                for i in start..end {
+                    if inner.is_null(i) {
+                        return Err(format!("null element {}", i - start));
+                    }
+                    let len = inner_offsets[i + 1] - inner_offsets[i];
+                    if len != 3 {
+                        return Err(format!("element {} holds {len} values, not 3", i - start));
+                    }
+                }
+                (inner_offsets[start] as usize, inner_offsets[end] as usize)
+            }
+        };
+        if let Some(i) = (lo..hi).find(|&i| self.flat.is_null(i)) {
+            return Err(format!("null coordinate in element {}", (i - lo) / 3));
         }
         Ok(&self.flat.values()[lo..hi])
     }
