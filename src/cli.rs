@@ -24,6 +24,13 @@ pub struct CacheArgs {
     /// The cache directory [default: $PIPELINE_CACHE_DIR, else .pipeline in the current directory]
     #[arg(long, value_name = "DIR")]
     pub cache_dir: Option<PathBuf>,
+    /// A remote cache shared between machines, behind the local one [default:
+    /// $PIPELINE_REMOTE]: what is missing here is fetched from it (verified) rather than
+    /// recomputed, and what is computed goes up before the run succeeds. Endpoint, region and
+    /// credentials come from the AWS variables (AWS_ENDPOINT, AWS_REGION, AWS_ACCESS_KEY_ID,
+    /// AWS_SECRET_ACCESS_KEY; AWS_ALLOW_HTTP=true for a plain-HTTP server)
+    #[arg(long, value_name = "s3://BUCKET/PREFIX")]
+    pub remote: Option<String>,
 }
 
 /// Parameter overrides.
@@ -39,7 +46,7 @@ pub struct SetArgs {
 pub enum Command {
     /// Run what is stale, reuse the rest, write `outputs:`
     #[command(
-        after_help = "Examples:\n  pipeline run pipelines/quick.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800 --jobs 4\n  pipeline run pipelines/grasp.yaml --only gan --json\n  pipeline run pipelines/quick-seeds.yaml --set gan.matrix.seed=[1,2,3,4,5]\n  pipeline run pipelines/quick-seeds.yaml --only 'pg@seed=2'\n  pipeline run pipelines/quick-seeds.yaml --executor slurm --cache-dir /shared/cache\n\nOn a cluster (--executor slurm): stages whose inputs are ready are submitted with sbatch (a job array when several are ready together), this process follows them and prints the same progress and --json events; a failed job fails its stage with the job id and the end of its output; a job lost to a node failure or preemption is submitted once more; Ctrl-C cancels the run's jobs; a run started again after this process was killed reattaches to its jobs still queued or running."
+        after_help = "Examples:\n  pipeline run pipelines/quick.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800 --jobs 4\n  pipeline run pipelines/grasp.yaml --only gan --json\n  pipeline run pipelines/quick-seeds.yaml --set gan.matrix.seed=[1,2,3,4,5]\n  pipeline run pipelines/quick-seeds.yaml --only 'pg@seed=2'\n  pipeline run pipelines/quick-seeds.yaml --executor slurm --cache-dir /shared/cache\n  pipeline run pipelines/grasp.yaml --remote s3://lab-cache/pipeline\n\nWith a remote cache (--remote): a result missing here and present there is downloaded, verified against its digest and used; a computed result goes up (objects first, create-only puts) before the run reports success; a lease object in the remote cache keeps two machines from computing one key at once; when everything is here, nothing is asked of the remote.\n\nOn a cluster (--executor slurm): stages whose inputs are ready are submitted with sbatch (a job array when several are ready together), this process follows them and prints the same progress and --json events; a failed job fails its stage with the job id and the end of its output; a job lost to a node failure or preemption is submitted once more; Ctrl-C cancels the run's jobs; a run started again after this process was killed reattaches to its jobs still queued or running."
     )]
     Run {
         file: PathBuf,
@@ -177,9 +184,10 @@ pub enum Command {
         #[command(flatten)]
         cache: CacheArgs,
     },
-    /// Delete what no current stage of the given pipelines reaches
+    /// Delete what no current stage of the given pipelines reaches (with --remote: in the
+    /// remote cache too)
     #[command(
-        after_help = "Example:\n  pipeline gc --dry-run pipelines/grasp.yaml pipelines/components.yaml"
+        after_help = "Examples:\n  pipeline gc --dry-run pipelines/grasp.yaml pipelines/components.yaml\n  pipeline gc pipelines/grasp.yaml --remote s3://lab-cache/pipeline\n\nWith --remote, the remote cache loses every entry that no given pipeline reaches, then every object that no remaining entry names and that is older than --grace (an upload whose entry is still to come)."
     )]
     Gc {
         #[arg(required = true)]
@@ -187,6 +195,35 @@ pub enum Command {
         /// Report what would be deleted, delete nothing
         #[arg(long)]
         dry_run: bool,
+        /// With --remote: keep unnamed remote objects younger than this many seconds
+        #[arg(long, value_name = "SECONDS", default_value_t = 3600)]
+        grace: u64,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+    /// Upload the cached results of the given pipelines (every entry they reach that is here
+    /// and not in the remote cache, with its objects)
+    #[command(
+        after_help = "Example:\n  pipeline push pipelines/grasp.yaml --remote s3://lab-cache/pipeline\n\nObjects go up before their entry, with create-only puts (an object another machine stored already is left as it is); large objects as multipart uploads, visible only once complete."
+    )]
+    Push {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        #[command(flatten)]
+        set: SetArgs,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+    /// Download the results of the given pipelines that the remote cache has and this one lacks
+    /// (every object verified against its digest)
+    #[command(
+        after_help = "Example:\n  pipeline pull pipelines/grasp.yaml --remote s3://lab-cache/pipeline\n\nA remote object whose bytes do not match its digest is fetched again, then deleted from the remote cache; its stage is then stale here and the next run recomputes it."
+    )]
+    Pull {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        #[command(flatten)]
+        set: SetArgs,
         #[command(flatten)]
         cache: CacheArgs,
     },

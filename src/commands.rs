@@ -1,5 +1,5 @@
 //! The subcommands that work on a pipeline file: `run`, `status`, `check`, `dag`, `export`,
-//! `verify`, `gc`.
+//! `verify`, `gc`, `push`, `pull`.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{Context as _, Result};
 use std::sync::Arc;
 
-use cache::{Cache, Store};
+use cache::{Cache, Digest, Layered, Remote, Store};
 use engine::diag::{did_you_mean, suggest};
 use engine::{Event, Override, Plan, Registry, RunOptions};
 use serde_json::json;
@@ -82,7 +82,11 @@ pub fn dispatch(command: Command) -> Result<u8> {
             kinds::exec(&registry, &kind, &inputs, &set, seed, &out)
         }
         Command::Verify { json, cache } => verify(&cache, json),
-        Command::Gc { files, dry_run, cache } => gc(&registry, &files, dry_run, &cache),
+        Command::Gc { files, dry_run, grace, cache } => {
+            gc(&registry, &files, dry_run, Duration::from_secs(grace), &cache)
+        }
+        Command::Push { files, set, cache } => push(&registry, &files, &set.set, &cache),
+        Command::Pull { files, set, cache } => pull(&registry, &files, &set.set, &cache),
     }
 }
 
@@ -117,9 +121,49 @@ fn existing_cache(args: &CacheArgs) -> Result<Option<Cache>> {
     ))
 }
 
+/// The remote cache's URL: `--remote`, else $PIPELINE_REMOTE.
+fn remote_url(args: &CacheArgs) -> Option<String> {
+    args.remote
+        .clone()
+        .or_else(|| std::env::var("PIPELINE_REMOTE").ok())
+        .filter(|u| !u.is_empty())
+}
+
+/// The remote cache, when one is given (nothing is sent yet).
+fn open_remote(args: &CacheArgs) -> Result<Option<Remote>> {
+    match remote_url(args) {
+        None => Ok(None),
+        Some(url) => Ok(Some(Remote::open(&url).map_err(|e| Usage(e.to_string()))?)),
+    }
+}
+
+/// The cache folder (created if need be), with the remote behind it when one is given.
+fn open_store(args: &CacheArgs) -> Result<(Cache, Arc<dyn Store>)> {
+    let dir = cache_dir(args);
+    let cache =
+        Cache::open(&dir).with_context(|| format!("cannot open the cache `{}`", dir.display()))?;
+    let store: Arc<dyn Store> = match open_remote(args)? {
+        Some(remote) => Arc::new(Layered::new(cache.clone(), remote)),
+        None => Arc::new(cache.clone()),
+    };
+    Ok((cache, store))
+}
+
+/// The store that reading commands use: the existing folder (none is created), or, with a
+/// remote, the folder and the remote behind it (so that what is missing here is fetched).
+fn reading_store(args: &CacheArgs) -> Result<Option<(Cache, Arc<dyn Store>)>> {
+    if remote_url(args).is_some() {
+        return open_store(args).map(Some);
+    }
+    Ok(existing_cache(args)?.map(|c| {
+        let store: Arc<dyn Store> = Arc::new(c.clone());
+        (c, store)
+    }))
+}
+
 /// The cache as the engine sees it.
-fn store_of(cache: Option<&Cache>) -> Option<&dyn Store> {
-    cache.map(|c| c as &dyn Store)
+fn store_of(store: Option<&(Cache, Arc<dyn Store>)>) -> Option<&dyn Store> {
+    store.map(|(_, s)| s.as_ref())
 }
 
 /// The instances that `--only`/`--force` selectors name (a stage name selects every instance).
@@ -160,20 +204,18 @@ fn run(
         return Err(Usage("`--jobs` must be at least 1".into()).into());
     }
     if dry_run {
-        let cache = existing_cache(cache_args)?;
-        let states = engine::assess(&plan, store_of(cache.as_ref()), &force)
-            .context("cannot read the cache")?;
+        let store = reading_store(cache_args)?;
+        let states =
+            engine::assess(&plan, store_of(store.as_ref()), &force).context("cannot read the cache")?;
         let selected = match &only {
             Some(o) => plan.with_ancestors(o),
             None => (0..plan.stages.len()).collect(),
         };
-        print_status(&plan, &states, cache.as_ref(), Some(&selected), json);
+        print_status(&plan, &states, store.as_ref().map(|(c, _)| c), Some(&selected), json);
         return Ok(exit::OK);
     }
     let dir = cache_dir(cache_args);
-    let cache =
-        Cache::open(&dir).with_context(|| format!("cannot open the cache `{}`", dir.display()))?;
-    let store: Arc<dyn Store> = Arc::new(cache);
+    let (_, store) = open_store(cache_args)?;
     let options = RunOptions { jobs: jobs.unwrap_or(0), force, only, save_every: Some(save_every) };
     let mut out = Stdout::default();
     let mut progress = Progress::new(quiet);
@@ -197,7 +239,8 @@ fn run(
                 }
             };
             let exe = std::env::current_exe().context("cannot find the pipeline binary")?;
-            let options_slurm = SlurmOptions { dir: slurm_dir.clone(), cache_dir, exe };
+            let remote = remote_url(cache_args);
+            let options_slurm = SlurmOptions { dir: slurm_dir.clone(), cache_dir, exe, remote };
             let mut slurm = Slurm::new(&plan, &store, options_slurm)
                 .with_context(|| format!("cannot create `{}`", slurm_dir.display()))?;
             crate::slurm::catch_interrupts();
@@ -271,10 +314,10 @@ fn status(
     cache_args: &CacheArgs,
 ) -> Result<u8> {
     let plan = load(registry, file, set)?;
-    let cache = existing_cache(cache_args)?;
-    let states = engine::assess(&plan, store_of(cache.as_ref()), &BTreeSet::new())
+    let store = reading_store(cache_args)?;
+    let states = engine::assess(&plan, store_of(store.as_ref()), &BTreeSet::new())
         .context("cannot read the cache")?;
-    print_status(&plan, &states, cache.as_ref(), None, json);
+    print_status(&plan, &states, store.as_ref().map(|(c, _)| c), None, json);
     Ok(exit::OK)
 }
 
@@ -460,10 +503,10 @@ fn export(
         ))
         .into());
     }
-    let cache = existing_cache(cache_args)?;
-    let states = engine::assess(&plan, store_of(cache.as_ref()), &BTreeSet::new())
+    let store = reading_store(cache_args)?;
+    let states = engine::assess(&plan, store_of(store.as_ref()), &BTreeSet::new())
         .context("cannot read the cache")?;
-    let Some(cache) = cache else {
+    let Some((_, cache)) = store else {
         return Err(Usage(format!("stage `{stage}` has no cached result for its current parameters and inputs; run the pipeline first")).into());
     };
     let mut members = Vec::with_capacity(picked.len());
@@ -556,20 +599,43 @@ fn verify(cache_args: &CacheArgs, json: bool) -> Result<u8> {
     Ok(if report.is_clean() { exit::OK } else { exit::STAGE_FAILED })
 }
 
-fn gc(registry: &Registry, files: &[PathBuf], dry_run: bool, cache_args: &CacheArgs) -> Result<u8> {
+fn gc(
+    registry: &Registry,
+    files: &[PathBuf],
+    dry_run: bool,
+    grace: Duration,
+    cache_args: &CacheArgs,
+) -> Result<u8> {
     let plans = files.iter().map(|f| load(registry, f, &[])).collect::<Result<Vec<_>>>()?;
     let dir = cache_dir(cache_args);
-    let Some(cache) = existing_cache(cache_args)? else {
-        return Err(Usage(format!("there is no cache at `{}`", dir.display())).into());
+    let remote = open_remote(cache_args)?;
+    let cache = match (existing_cache(cache_args)?, &remote) {
+        (Some(c), _) => c,
+        (None, Some(_)) => Cache::open(&dir)
+            .with_context(|| format!("cannot open the cache `{}`", dir.display()))?,
+        (None, None) => {
+            return Err(Usage(format!("there is no cache at `{}`", dir.display())).into())
+        }
+    };
+    // With a remote, the keys are those of the results either side has (what the remote has
+    // is fetched to compute its dependents' keys).
+    let layered = remote.map(|r| Layered::new(cache.clone(), r));
+    let store: &dyn Store = match &layered {
+        Some(l) => l,
+        None => &cache,
     };
     let mut keep = BTreeSet::new();
+    // The remote keeps the results the pipelines reach now; this machine's refs (the last
+    // run of each stage here) keep local entries only.
+    let mut keep_remote = BTreeSet::new();
     for plan in &plans {
-        let states = engine::assess(plan, Some(&cache as &dyn Store), &BTreeSet::new())
+        let states = engine::assess(plan, Some(store), &BTreeSet::new())
             .context("cannot read the cache")?;
         for (i, s) in states.iter().enumerate() {
             // A stale stage's key keeps what an interrupted run of it saved to resume from.
             if let Some(key) = s.key {
                 keep.insert(key);
+                keep_remote.insert(key);
             }
             if let Some(last) = cache.get_ref(&engine::fresh::ref_name(plan, i))? {
                 keep.insert(last);
@@ -578,7 +644,8 @@ fn gc(registry: &Registry, files: &[PathBuf], dry_run: bool, cache_args: &CacheA
     }
     let report = cache.gc(&keep, dry_run).context("cannot collect garbage")?;
     let verb = if dry_run { "would remove" } else { "removed" };
-    Stdout::default().line(&format!(
+    let mut out = Stdout::default();
+    out.line(&format!(
         "{verb} {} entries, {} objects and {} partial states ({} bytes); kept {} entries and {} objects",
         report.entries_removed,
         report.objects_removed,
@@ -586,6 +653,104 @@ fn gc(registry: &Registry, files: &[PathBuf], dry_run: bool, cache_args: &CacheA
         report.bytes_freed,
         report.entries_kept,
         report.objects_kept
+    ));
+    if let Some(layered) = &layered {
+        let remote = layered.remote();
+        let r = remote.gc(&keep_remote, grace, dry_run).context("cannot collect garbage remotely")?;
+        out.line(&format!(
+            "remote {}: {verb} {} entries and {} objects ({} bytes); kept {} entries and {} objects",
+            remote.url(),
+            r.entries_removed,
+            r.objects_removed,
+            r.bytes_freed,
+            r.entries_kept,
+            r.objects_kept
+        ));
+    }
+    Ok(exit::OK)
+}
+
+/// The remote of a `push` or `pull`, which needs one.
+fn needed_remote(args: &CacheArgs, command: &str) -> Result<Remote> {
+    open_remote(args)?.ok_or_else(|| {
+        Usage(format!("`pipeline {command}` needs a remote cache: `--remote s3://BUCKET/PREFIX`"))
+            .into()
+    })
+}
+
+/// The entries that the given pipelines reach in `store` (key and entry, fresh stages only).
+fn reached(
+    registry: &Registry,
+    files: &[PathBuf],
+    set: &[String],
+    store: &dyn Store,
+) -> Result<Vec<(Digest, String)>> {
+    let mut out = Vec::new();
+    for f in files {
+        let plan = load(registry, f, set)?;
+        let states =
+            engine::assess(&plan, Some(store), &BTreeSet::new()).context("cannot read the cache")?;
+        for (i, s) in states.iter().enumerate() {
+            if let (true, Some(key)) = (s.fresh, s.key) {
+                out.push((key, format!("{}/{}", plan.name, plan.stages[i].name)));
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn push(registry: &Registry, files: &[PathBuf], set: &[String], args: &CacheArgs) -> Result<u8> {
+    let remote = needed_remote(args, "push")?;
+    let dir = cache_dir(args);
+    let Some(cache) = existing_cache(args)? else {
+        return Err(Usage(format!("there is no cache at `{}`", dir.display())).into());
+    };
+    let mut pushed = 0;
+    let mut there = 0;
+    let mut seen = BTreeSet::new();
+    for (key, _) in reached(registry, files, set, &cache)? {
+        if !seen.insert(key) {
+            continue;
+        }
+        if remote.has_entry(&key)? {
+            there += 1;
+            continue;
+        }
+        let Some(entry) = cache.get_entry(&key)? else { continue };
+        remote.push_entry(&key, &entry, &cache).context("cannot push")?;
+        pushed += 1;
+    }
+    Stdout::default().line(&format!(
+        "pushed {pushed} entries to {} ({there} were there already)",
+        remote.url()
+    ));
+    Ok(exit::OK)
+}
+
+fn pull(registry: &Registry, files: &[PathBuf], set: &[String], args: &CacheArgs) -> Result<u8> {
+    let remote = needed_remote(args, "pull")?;
+    let url = remote.url().to_string();
+    let (cache, _) = open_store(&CacheArgs { cache_dir: args.cache_dir.clone(), remote: None })?;
+    let here: BTreeSet<Digest> = reached(registry, files, set, &cache)?.into_iter().map(|(k, _)| k).collect();
+    let layered = Layered::new(cache.clone(), remote);
+    let all = reached(registry, files, set, &layered)?;
+    let keys: BTreeSet<Digest> = all.iter().map(|(k, _)| *k).collect();
+    let pulled = keys.difference(&here).count();
+    let missing = {
+        let mut n = 0;
+        for f in files {
+            let plan = load(registry, f, set)?;
+            n += engine::assess(&plan, Some(&cache as &dyn Store), &BTreeSet::new())
+                .context("cannot read the cache")?
+                .iter()
+                .filter(|s| !s.fresh)
+                .count();
+        }
+        n
+    };
+    Stdout::default().line(&format!(
+        "pulled {pulled} entries from {url}; {} were here already; {missing} stages have no result in either",
+        here.len()
     ));
     Ok(exit::OK)
 }

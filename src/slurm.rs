@@ -39,6 +39,8 @@ pub struct SlurmOptions {
     pub cache_dir: PathBuf,
     /// The `pipeline` binary the nodes run.
     pub exe: PathBuf,
+    /// The remote cache behind the cache folder, which the workers use too.
+    pub remote: Option<String>,
 }
 
 /// How often job files are looked at, and `squeue` asked.
@@ -185,7 +187,11 @@ impl<'a, 'r> Slurm<'a, 'r> {
         let mut paths = Vec::with_capacity(group.len());
         for (stage, job) in &group {
             let files = self.files(&job.key());
-            let work = WorkerJob { cache_dir: self.options.cache_dir.clone(), job: job.clone() };
+            let work = WorkerJob {
+                cache_dir: self.options.cache_dir.clone(),
+                remote: self.options.remote.clone(),
+                job: job.clone(),
+            };
             let written =
                 serde_json::to_vec_pretty(&work).map_err(|e| e.to_string()).and_then(|b| {
                     engine::exec::write_atomic(&files.job, &b).map_err(|e| e.to_string())

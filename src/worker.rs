@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context as _, Result};
-use cache::{Cache, Digest, Store};
+use cache::{Cache, Digest, Layered, Remote, Store};
 use engine::exec::JobEnv;
 use engine::{Job, JobOutcome, NoProgress, Registry, Status};
 use serde::{Deserialize, Serialize};
@@ -24,6 +24,9 @@ use crate::{exit, Usage};
 pub struct WorkerJob {
     /// The cache folder, absolute (it must be the same folder on every node).
     pub cache_dir: PathBuf,
+    /// The remote cache behind it (`s3://bucket/prefix`), if the run has one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remote: Option<String>,
     pub job: Job,
 }
 
@@ -125,7 +128,10 @@ pub fn run(registry: &Registry, file: Option<&Path>, list: Option<&Path>) -> Res
         .ok_or_else(|| Usage(format!("this build has no stage kind `{kind_name}`")))?;
     let cache = Cache::open(&work.cache_dir)
         .with_context(|| format!("cannot open the cache `{}`", work.cache_dir.display()))?;
-    let store: Arc<dyn Store> = Arc::new(cache);
+    let store: Arc<dyn Store> = match &work.remote {
+        Some(url) => Arc::new(Layered::new(cache, Remote::open(url)?)),
+        None => Arc::new(cache),
+    };
     let started = files.started.clone();
     let on_start = move || {
         let _ = std::fs::write(&started, b"");

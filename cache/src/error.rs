@@ -68,6 +68,25 @@ pub enum CacheError {
         /// The newest version this build understands.
         supported: u32,
     },
+    /// A request to the remote cache failed (after the client's retries).
+    #[error("remote cache `{url}`: {what}")]
+    Remote {
+        /// The remote's URL (`s3://bucket/prefix`).
+        url: String,
+        /// What was being done.
+        what: String,
+        /// The client's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// A remote cache URL that cannot be used.
+    #[error("cannot use the remote cache `{url}`: {reason}")]
+    BadRemote {
+        /// The URL as given.
+        url: String,
+        /// Why not.
+        reason: String,
+    },
     /// The layout version file holds something other than a version number.
     #[error("the cache layout file `{}` holds `{content}`, not a version number; is this a pipeline cache?", path.display())]
     BadLayout {

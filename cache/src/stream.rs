@@ -107,6 +107,18 @@ impl ObjectWriter {
         Ok(digest)
     }
 
+    /// Stores what was written only if it hashes to `expected` (bytes fetched from elsewhere
+    /// under that name); otherwise nothing is stored and the temporary file is removed.
+    /// `Ok(false)`: the bytes do not match.
+    pub fn commit_as(mut self, expected: &Digest) -> Result<bool, CacheError> {
+        self.drain()?;
+        let digest = Digest(*self.hasher.clone().finalize().as_bytes());
+        if digest != *expected {
+            return Ok(false);
+        }
+        self.commit().map(|_| true)
+    }
+
     fn drain(&mut self) -> Result<(), CacheError> {
         if self.buffer.is_empty() {
             return Ok(());

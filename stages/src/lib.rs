@@ -57,4 +57,5 @@ fn test_kinds(r: &mut Registry) {
     r.register::<testing::Sleep>();
     r.register::<testing::Meet>();
     r.register::<testing::Text>();
+    r.register::<testing::Noise>();
 }

@@ -343,6 +343,51 @@ impl StageKind for Text {
     }
 }
 
+/// Parameters of `noise`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct NoiseParams {
+    /// The file's size in bytes (at most 1 GiB).
+    pub bytes: u64,
+}
+
+/// A binary file.
+pub const BLOB: ArtifactType =
+    ArtifactType { name: "blob", form: Form::File { extension: "bin" }, version: 1 };
+
+/// `noise`: a file of `bytes` pseudo-random bytes from the seed (xorshift64*), incompressible,
+/// for tests of large objects.
+pub struct Noise;
+
+impl StageKind for Noise {
+    type Params = NoiseParams;
+    const KIND: &'static str = "noise";
+    const VERSION: u32 = 1;
+    const DOC: &'static str = "a file of `bytes` pseudo-random bytes from the seed (test stage)";
+    const INPUTS: &'static [Port] = &[];
+    const OUTPUTS: &'static [Port] = &[Port::new("file", BLOB, "the bytes")];
+
+    fn validate(p: &Self::Params) -> Result<(), ParamError> {
+        if p.bytes > 1 << 30 {
+            return Err(ParamError::new("bytes", format!("must be at most 1 GiB, got {}", p.bytes)));
+        }
+        Ok(())
+    }
+
+    fn run(p: &Self::Params, ctx: &Context) -> Result<Outputs, StageError> {
+        let mut x = ctx.seed() | 1;
+        let mut out = Vec::with_capacity(p.bytes as usize + 8);
+        while (out.len() as u64) < p.bytes {
+            x ^= x >> 12;
+            x ^= x << 25;
+            x ^= x >> 27;
+            out.extend_from_slice(&x.wrapping_mul(0x2545_f491_4f6c_dd1d).to_le_bytes());
+        }
+        out.truncate(p.bytes as usize);
+        Ok(single("file", Artifact::File(out)))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -9,6 +9,7 @@ mod matrix;
 mod parallel;
 mod parquet;
 mod pipelines;
+mod remote;
 mod resume;
 mod services;
 mod slurm;

@@ -1,7 +1,7 @@
 //! Real services for the tests that need them, started once per test binary and stopped by
 //! pid when it exits: a one-node Slurm (`tests/services/slurm.sh`: munged, slurmctld, slurmd,
-//! listening on 127.0.0.1). A test that needs a service it cannot start fails with the reason;
-//! nothing is skipped. `.ci/run` installs the packages (Debian's slurm-wlm and munge).
+//! listening on 127.0.0.1) and an S3-compatible server (`moto_server`, in memory). A test that needs a service it cannot start fails with the reason;
+//! nothing is skipped. `.ci/run` installs the packages (Debian's slurm-wlm and munge; moto from PyPI).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -81,5 +81,168 @@ impl Slurm {
             String::from_utf8_lossy(&out.stderr)
         );
         String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+}
+
+/// A real S3-compatible server on 127.0.0.1: the `moto` server from PyPI (`moto_server`, or
+/// the program `$PIPELINE_MOTO_SERVER` names), in memory, with one bucket per test. `.ci/run`
+/// installs it when it is missing.
+pub struct S3 {
+    pub port: u16,
+    child: std::sync::Mutex<Option<std::process::Child>>,
+    log: PathBuf,
+}
+
+static S3_SHARED: OnceLock<S3> = OnceLock::new();
+
+/// The S3 server of this test binary, started on first use (tests use buckets of their own).
+pub fn s3() -> &'static S3 {
+    S3_SHARED.get_or_init(|| S3::start(30_000 + (std::process::id() % 15_000) as u16 * 2))
+}
+
+fn moto_program() -> String {
+    std::env::var("PIPELINE_MOTO_SERVER").unwrap_or_else(|_| "moto_server".to_string())
+}
+
+/// One HTTP/1.1 request to `127.0.0.1:port`, unsigned (moto accepts those): status and body.
+pub fn http(port: u16, method: &str, path: &str, body: &[u8]) -> std::io::Result<(u16, Vec<u8>)> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port))?;
+    s.set_read_timeout(Some(std::time::Duration::from_secs(30)))?;
+    let head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+        body.len()
+    );
+    s.write_all(head.as_bytes())?;
+    s.write_all(body)?;
+    let mut all = Vec::new();
+    s.read_to_end(&mut all)?;
+    let end = all.windows(4).position(|w| w == b"\r\n\r\n").map_or(all.len(), |p| p + 4);
+    let status = String::from_utf8_lossy(&all[..end])
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    Ok((status, all[end..].to_vec()))
+}
+
+impl S3 {
+    /// Starts a server of its own on `port` (stopped when dropped, or by the watchdog when the
+    /// test binary exits).
+    pub fn start(port: u16) -> S3 {
+        let log = std::env::temp_dir().join(format!("pipeline-moto-{}-{port}.log", std::process::id()));
+        let s3 = S3 { port, child: std::sync::Mutex::new(None), log };
+        s3.launch();
+        s3
+    }
+
+    fn launch(&self) {
+        let program = moto_program();
+        let log = std::fs::File::create(&self.log).expect("moto log file");
+        let child = Command::new(&program)
+            .args(["-H", "127.0.0.1", "-p", &self.port.to_string()])
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().expect("moto log file"))
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| {
+                panic!(
+                    "cannot start the S3 server `{program}` ({e}): install it with \
+                     `pip install 'moto[server]'` (or name it in $PIPELINE_MOTO_SERVER); .ci/run does"
+                )
+            });
+        let pid = child.id();
+        let me = std::process::id();
+        Command::new("sh")
+            .arg("-c")
+            .arg(format!("while kill -0 {me} 2>/dev/null; do sleep 1; done; kill {pid} 2>/dev/null"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("cannot start the S3 watchdog");
+        *self.child.lock().unwrap() = Some(child);
+        let start = std::time::Instant::now();
+        while http(self.port, "GET", "/", b"").is_err() {
+            if let Some(status) = self.child.lock().unwrap().as_mut().and_then(|c| c.try_wait().ok().flatten()) {
+                panic!(
+                    "the S3 server `{program}` exited ({status}): {}",
+                    std::fs::read_to_string(&self.log).unwrap_or_default()
+                );
+            }
+            assert!(
+                start.elapsed() < std::time::Duration::from_secs(60),
+                "the S3 server `{program}` did not answer on 127.0.0.1:{} within 60 s: {}",
+                self.port,
+                std::fs::read_to_string(&self.log).unwrap_or_default()
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+    }
+
+    /// Kills the server with SIGKILL (its in-memory buckets are gone with it).
+    pub fn kill(&self) {
+        if let Some(mut c) = self.child.lock().unwrap().take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    /// Starts it again on the same port (empty: buckets must be made again).
+    pub fn restart(&self) {
+        self.kill();
+        self.launch();
+    }
+
+    /// What the server logged (one line per request).
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// A new bucket; the URL of a remote cache in it.
+    pub fn bucket(&self, name: &str) -> String {
+        let (status, body) = http(self.port, "PUT", &format!("/{name}"), b"").expect("create bucket");
+        assert_eq!(status, 200, "PUT /{name}: {}", String::from_utf8_lossy(&body));
+        format!("s3://{name}/cache")
+    }
+
+    /// The environment a `pipeline` process needs to reach this server.
+    pub fn env(&self, c: &mut Command) {
+        c.env("AWS_ENDPOINT", format!("http://127.0.0.1:{}", self.port))
+            .env("AWS_ALLOW_HTTP", "true")
+            .env("AWS_ACCESS_KEY_ID", "test")
+            .env("AWS_SECRET_ACCESS_KEY", "test")
+            .env("AWS_REGION", "us-east-1")
+            .env_remove("AWS_PROFILE")
+            .env_remove("PIPELINE_REMOTE");
+    }
+
+    /// The keys under `prefix` in `bucket`.
+    pub fn keys(&self, bucket: &str, prefix: &str) -> Vec<String> {
+        let (status, body) =
+            http(self.port, "GET", &format!("/{bucket}?list-type=2&prefix={prefix}"), b"")
+                .expect("list");
+        let text = String::from_utf8_lossy(&body).into_owned();
+        assert_eq!(status, 200, "list {bucket}: {text}");
+        text.split("<Key>").skip(1).filter_map(|k| k.split("</Key>").next()).map(str::to_string).collect()
+    }
+
+    /// The bytes of one object.
+    pub fn get(&self, bucket: &str, key: &str) -> Vec<u8> {
+        let (status, body) = http(self.port, "GET", &format!("/{bucket}/{key}"), b"").expect("get");
+        assert_eq!(status, 200, "GET {bucket}/{key}");
+        body
+    }
+
+    /// Replaces one object.
+    pub fn put(&self, bucket: &str, key: &str, bytes: &[u8]) {
+        let (status, body) = http(self.port, "PUT", &format!("/{bucket}/{key}"), bytes).expect("put");
+        assert_eq!(status, 200, "PUT {bucket}/{key}: {}", String::from_utf8_lossy(&body));
+    }
+}
+
+impl Drop for S3 {
+    fn drop(&mut self) {
+        self.kill();
     }
 }

@@ -260,6 +260,8 @@ fn attempt(
 }
 
 type Inputs = (BTreeMap<String, Arc<Artifact>>, Vec<(String, artifact::TableFile)>);
+/// The inputs, the outcome that stops the job, or a failure of the store.
+type Loaded = Result<Result<Inputs, JobOutcome>, CacheError>;
 
 /// The decoded inputs by port (gathered members as one table) and the table inputs the kind
 /// reads in parts ([`Stage::streamed_inputs`]: left in their file, checked against the digest,
@@ -270,7 +272,7 @@ fn load_inputs(
     kind: &dyn Stage,
     store: &dyn Store,
     key: Digest,
-) -> Result<Result<Inputs, JobOutcome>, CacheError> {
+) -> Loaded {
     let mut artifacts = BTreeMap::new();
     let mut stored = Vec::new();
     let mut gathered: BTreeMap<&str, Vec<(&artifact::Tags, RecordBatch)>> = BTreeMap::new();
@@ -280,14 +282,16 @@ fn load_inputs(
             let chain = vec![format!("kind `{}` has no input port `{port}`", kind.kind())];
             return Ok(Err(JobOutcome::Failed { key, chain }));
         };
-        let bad_input = |e: CacheError| match e {
+        let bad_input = |e: CacheError| -> Loaded {
+            match e {
             CacheError::Corrupt { digest, path } | CacheError::MissingObject { digest, path } => {
                 let path = path.display().to_string();
-                Ok(Err(JobOutcome::BadInput { input: input.name.clone(), digest, path }))
+                    Ok(Err(JobOutcome::BadInput { input: input.name.clone(), digest, path }))
+                }
+                e => Err(e),
             }
-            e => Err(e),
         };
-        let undecodable = |e: artifact::ArtifactError| {
+        let undecodable = |e: artifact::ArtifactError| -> Loaded {
             let mut chain = vec![format!("input `{port}` (object {})", input.digest)];
             chain.extend(error_chain(&e));
             Ok(Err(JobOutcome::Undecodable { key, port: port.to_string(), chain }))
