@@ -91,7 +91,7 @@ impl Default for CompareParams {
 impl StageKind for Compare {
     type Params = CompareParams;
     const KIND: &'static str = "compare";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const DOC: &'static str = "a treatment against a control over replicates (gathered scores \
         paired by axis values): per replicate the shift in control standard deviations, Welch's \
         t-test and Mann–Whitney; pooled, the mean shift with a seeded bootstrap interval and a \

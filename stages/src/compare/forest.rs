@@ -30,7 +30,7 @@ pub(super) struct Forest {
 
 const ROW: u32 = 30;
 const TOP: u32 = 70;
-const BOTTOM: u32 = 90;
+const BOTTOM: u32 = 110;
 
 impl Forest {
     pub fn new(p: &CompareParams, c: &Comparison) -> Self {
@@ -117,14 +117,20 @@ impl Drawing for Forest {
         root.fill(&WHITE)?;
         let rows = self.lines.len().max(1) as f64;
         let (lo, hi) = self.x_range();
-        let label_area = (self.width as f64 * 0.38) as i32;
+        let label_area = (self.width as f64 * 0.34) as i32;
+        let value_area = (self.width as f64 * 0.2) as i32;
         let mut chart = ChartBuilder::on(root)
             .caption(&self.title, ("sans-serif", 22))
             .margin(14)
-            .x_label_area_size(56)
+            .x_label_area_size(76)
             .y_label_area_size(label_area)
+            .right_y_label_area_size(value_area)
             .build_cartesian_2d(lo..hi, 0.0..rows)?;
-        let ticks = |v: &f64| format_tick(*v, hi - lo);
+        // A tick at a rounding error's distance from zero reads as zero, not "-0.0".
+        let ticks = |v: &f64| {
+            let v = if v.abs() < (hi - lo) * 1e-9 { 0.0 } else { *v };
+            format_tick(v, hi - lo)
+        };
         chart
             .configure_mesh()
             .disable_y_mesh()
@@ -146,6 +152,7 @@ impl Drawing for Forest {
         let y_of = |i: usize| rows - i as f64 - 0.5;
         for (i, line) in self.lines.iter().enumerate() {
             let y = y_of(i);
+            let mut value = None;
             let (label, bold) = match line {
                 Line::Header(l) => (l.as_str(), true),
                 Line::Replicate { label, shift, low, high } => {
@@ -158,6 +165,7 @@ impl Drawing for Forest {
                     if shift.is_finite() {
                         chart.draw_series([Circle::new((*shift, y), 5, REPLICATE.filled())])?;
                     }
+                    value = Some(interval_text(*shift, *low, *high));
                     (label.as_str(), false)
                 }
                 Line::Pooled { label, shift, low, high } => {
@@ -168,6 +176,7 @@ impl Drawing for Forest {
                             POOLED.filled(),
                         )])?;
                     }
+                    value = Some(interval_text(*shift, *low, *high));
                     (label.as_str(), true)
                 }
             };
@@ -177,7 +186,11 @@ impl Drawing for Forest {
                 .color(&color);
             let (w, h) = root.estimate_text_size(label, &style)?;
             let x = (px - 10 - w as i32).max(4);
-            root.draw(&Text::new(label.to_string(), (x, py - h as i32 / 2), style))?;
+            root.draw(&Text::new(label.to_string(), (x, py - h as i32 / 2), style.clone()))?;
+            if let Some(value) = value {
+                let (right, _) = chart.backend_coord(&(hi, y));
+                root.draw(&Text::new(value, (right + 10, py - h as i32 / 2), style))?;
+            }
         }
         // Which side the objective favors, under the axis.
         let (zero_x, base_y) = chart.backend_coord(&(0.0, 0.0));
@@ -189,9 +202,15 @@ impl Drawing for Forest {
         let style = TextStyle::from(("sans-serif", 13).into_font()).color(&RGBColor(90, 90, 90));
         let (w, _) = root.estimate_text_size(&arrow, &style)?;
         let x = if self.minimize { zero_x - 8 - w as i32 } else { zero_x + 8 };
-        root.draw(&Text::new(arrow, (x, base_y + 42), style))?;
+        root.draw(&Text::new(arrow, (x, base_y + 30), style))?;
         Ok(())
     }
+}
+
+/// "−0.15 [−0.51, 0.21]" beside a row.
+fn interval_text(shift: f64, low: f64, high: f64) -> String {
+    let f = |v: f64| if v.is_finite() { format!("{v:.2}") } else { "–".to_string() };
+    format!("{} [{}, {}]", f(shift), f(low), f(high))
 }
 
 /// A p-value in a label: three significant digits.
