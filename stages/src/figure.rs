@@ -1,7 +1,38 @@
-//! What every figure shares: PNG encoding with fixed settings (the same pixels always give the
-//! same bytes) and number formatting for legends and ticks.
+//! What every figure shares: the series palette, PNG encoding with fixed settings (the same
+//! pixels always give the same bytes), the drawing-error message, and number formatting for
+//! legends and ticks.
+
+use plotters::drawing::DrawingAreaErrorKind;
+use plotters::style::RGBColor;
 
 use engine::StageError;
+
+/// Series colors, in order (matplotlib's "tab10"); they repeat after ten series.
+pub const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+/// The color of the `i`-th series.
+pub fn series_color(i: usize) -> RGBColor {
+    PALETTE[i % PALETTE.len()]
+}
+
+/// The stage error for a failed drawing on the `what` ("PNG", "SVG") backend.
+pub fn drawing_failed<E: std::error::Error + Send + Sync>(
+    what: &str,
+    error: DrawingAreaErrorKind<E>,
+) -> StageError {
+    StageError::failed(format!("drawing the {what} figure: {error}"))
+}
 
 /// 8-bit RGB pixels (`w`·`h`·3 bytes, rows top to bottom) as PNG, with no timestamps or other
 /// varying chunks.

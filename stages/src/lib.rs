@@ -20,6 +20,7 @@ mod series;
 pub mod summary;
 pub mod thin_objects;
 pub mod train_gan;
+pub mod training_curves;
 pub mod voxelize;
 
 use engine::Registry;
@@ -41,6 +42,7 @@ pub fn registry() -> Registry {
     r.register::<train_gan::TrainGan>();
     r.register::<summary::Summary>();
     r.register::<thin_objects::ThinObjects>();
+    r.register::<training_curves::TrainingCurves>();
     r.register::<voxelize::Voxelize>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);

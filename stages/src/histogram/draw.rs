@@ -6,23 +6,9 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use super::{HistogramParams, SeriesHistogram};
-use crate::figure::{encode_png, format_tick, format_value};
+use crate::figure::{drawing_failed, encode_png, format_tick, format_value, series_color};
 use crate::series::{Bins, Series};
 use engine::StageError;
-
-/// Series colors, in order (matplotlib's "tab10"); they repeat after ten series.
-const PALETTE: [RGBColor; 10] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
-];
 
 /// Fill opacity of the bars, so that overlapping series stay visible.
 const FILL_ALPHA: f64 = 0.35;
@@ -67,7 +53,7 @@ impl Figure {
                 Layer {
                     label,
                     mean_label: format!("{name} mean = {}", format_value(h.mean)),
-                    color: PALETTE[i % PALETTE.len()],
+                    color: series_color(i),
                     heights: if params.density {
                         h.density.clone()
                     } else {
@@ -223,9 +209,3 @@ impl Figure {
     }
 }
 
-fn drawing_failed<E: std::error::Error + Send + Sync>(
-    what: &str,
-    error: DrawingAreaErrorKind<E>,
-) -> StageError {
-    StageError::failed(format!("drawing the {what} figure: {error}"))
-}
