@@ -150,6 +150,11 @@ impl Cache {
         fs::metadata(self.object_path(d)).is_ok_and(|m| m.is_file())
     }
 
+    /// The size in bytes of a stored object, without reading it (`None` when it is absent).
+    pub fn object_size(&self, d: &Digest) -> Option<u64> {
+        fs::metadata(self.object_path(d)).ok().filter(|m| m.is_file()).map(|m| m.len())
+    }
+
     /// Where an object is stored: `objects/ab/cdef…`.
     pub fn object_path(&self, d: &Digest) -> PathBuf {
         let hex = d.to_hex();
@@ -169,6 +174,17 @@ impl Cache {
         match fs::read(&path) {
             Ok(bytes) => Ok(serde_json::from_slice(&bytes).ok()),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(source) => Err(CacheError::Io { path, source }),
+        }
+    }
+
+    /// Whether an entry file exists under `key` but does not parse (truncated or damaged);
+    /// [`get_entry`](Self::get_entry) reads such an entry as absent.
+    pub fn entry_is_damaged(&self, key: &Digest) -> Result<bool, CacheError> {
+        let path = self.entry_path(key);
+        match fs::read(&path) {
+            Ok(bytes) => Ok(serde_json::from_slice::<Entry>(&bytes).is_err()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
             Err(source) => Err(CacheError::Io { path, source }),
         }
     }

@@ -208,7 +208,24 @@ fn garbage_entry_counts_as_absent() {
     for junk in [&b""[..], b"{", b"\xff\xfe", b"{\"outputs\": 3}", b"null"] {
         fs::write(&path, junk).unwrap();
         assert_eq!(cache.get_entry(&key).unwrap(), None);
+        assert!(cache.entry_is_damaged(&key).unwrap(), "{junk:?}");
     }
+    // An absent entry and an intact one are not damaged.
+    fs::remove_file(&path).unwrap();
+    assert!(!cache.entry_is_damaged(&key).unwrap());
+    let d = cache.put_object(b"out").unwrap();
+    cache.put_entry(&key, &entry(&[("out", d)])).unwrap();
+    assert!(!cache.entry_is_damaged(&key).unwrap());
+}
+
+#[test]
+fn object_sizes_are_read_without_the_objects() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = Cache::open(dir.path()).unwrap();
+    let d = cache.put_object(&[7u8; 1234]).unwrap();
+    assert_eq!(cache.object_size(&d), Some(1234));
+    assert_eq!(cache.object_size(&digest_bytes(b"absent")), None);
+    assert_eq!(cache.object_size(&cache.put_object(b"").unwrap()), Some(0));
 }
 
 #[test]

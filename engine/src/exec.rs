@@ -25,6 +25,7 @@ use cache::{Cache, CacheError, Digest, Entry};
 
 use crate::artifact;
 use crate::event::{Event, Status, SummaryStage};
+use crate::failure::{self, Failure};
 use crate::fresh::{key_document, ref_name};
 use crate::plan::Plan;
 use crate::stage::{Artifact, Context, ProgressSink, ResumeStore};
@@ -204,6 +205,10 @@ pub fn run(
                                     started,
                                     finished,
                                 });
+                                let record = Failure { key, error: chain.clone(), finished_unix: now_unix(), seconds: finished - started };
+                                if let Err(e) = failure::record(cache, plan, stage, &record) {
+                                    fatal.get_or_insert(e);
+                                }
                                 failures.push((name(stage), chain));
                                 slots[stage] = Slot::Failed { key };
                                 skip_dependents(plan, stage, &consumers, &selected, &mut slots, emit);

@@ -3,14 +3,16 @@
 //! It knows no concrete stage kind: kinds come in through a [`stage::Registry`].
 //!
 //! The steps have their own modules and types: [`load`] (text → [`spec`] types and the
-//! [`locate`] positions), [`plan`] (validation and [`matrix`] expansion → [`Plan`]), [`key`] (key documents),
-//! [`fresh`] (what is stale and why), [`exec`] (the coordinator and its [`event`]s), and
-//! [`artifact`] (tables ⇄ Parquet bytes).
+//! [`locate`] positions), [`plan`] (validation and [`matrix`] expansion → [`Plan`]), [`key`]
+//! (key documents), [`fresh`] (what is stale and why), [`failure`] (what the last failed run
+//! said), [`exec`] (the coordinator and its [`event`]s), and [`artifact`] (tables ⇄ Parquet
+//! bytes).
 
 pub mod artifact;
 pub mod diag;
 pub mod event;
 pub mod exec;
+pub mod failure;
 pub mod fresh;
 pub mod key;
 pub mod load;
