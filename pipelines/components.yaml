@@ -71,6 +71,13 @@ stages:
   render_plain:
     kind: render
     inputs: { meshes: mesh_plain.meshes }
+  curves:
+    kind: training_curves
+    inputs: { pg: pg.log, plain: plain.log }
+    with:
+      title: "After the branch point: PG finetune against plain continuation"
+      moving_average: 25
+      labels: { pg: "PG finetune (minimize)", plain: "plain continuation" }
 outputs:
   hist.figure: results/components/histogram.png
   hist.svg: results/components/histogram.svg
@@ -80,5 +87,7 @@ outputs:
   quality_plain.scores: results/components/scores_plain.parquet
   render_pg.figure: results/components/samples_pg.png
   render_plain.figure: results/components/samples_plain.png
+  curves.figure: results/components/curves.png
+  curves.svg: results/components/curves.svg
   pg.log: results/components/log_pg.parquet
   plain.log: results/components/log_plain.parquet

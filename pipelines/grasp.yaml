@@ -62,6 +62,13 @@ stages:
   render_plain:
     kind: render
     inputs: { meshes: mesh_plain.meshes }
+  curves:
+    kind: training_curves
+    inputs: { pg: pg.log, plain: plain.log }
+    with:
+      title: "After the branch point: PG finetune against plain continuation"
+      moving_average: 25
+      labels: { pg: "PG finetune (minimize)", plain: "plain continuation" }
 outputs:
   hist.figure: results/grasp/histogram.png
   hist.svg: results/grasp/histogram.svg
@@ -71,5 +78,7 @@ outputs:
   quality_plain.scores: results/grasp/scores_plain.parquet
   render_pg.figure: results/grasp/samples_pg.png
   render_plain.figure: results/grasp/samples_plain.png
+  curves.figure: results/grasp/curves.png
+  curves.svg: results/grasp/curves.svg
   pg.log: results/grasp/log_pg.parquet
   plain.log: results/grasp/log_plain.parquet

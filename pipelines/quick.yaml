@@ -85,6 +85,13 @@ stages:
   render_plain:
     kind: render
     inputs: { meshes: mesh_plain.meshes }
+  curves:
+    kind: training_curves
+    inputs: { pg: pg.log, plain: plain.log }
+    with:
+      title: "After the branch point: PG finetune against plain continuation (quick run)"
+      moving_average: 10
+      labels: { pg: "PG finetune (minimize)", plain: "plain continuation" }
 outputs:
   hist.figure: results/quick/histogram.png
   hist.svg: results/quick/histogram.svg
@@ -94,5 +101,7 @@ outputs:
   quality_plain.scores: results/quick/scores_plain.parquet
   render_pg.figure: results/quick/samples_pg.png
   render_plain.figure: results/quick/samples_plain.png
+  curves.figure: results/quick/curves.png
+  curves.svg: results/quick/curves.svg
   pg.log: results/quick/log_pg.parquet
   plain.log: results/quick/log_plain.parquet
