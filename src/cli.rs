@@ -11,7 +11,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 #[command(
     name = "pipeline",
     version,
-    after_help = "Examples:\n  pipeline run pipelines/grasp.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800\n  pipeline status pipelines/grasp.yaml\n  pipeline dag pipelines/grasp.yaml --format mermaid"
+    after_help = "Examples:\n  pipeline run pipelines/grasp.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800\n  pipeline status pipelines/grasp.yaml\n  pipeline dag pipelines/grasp.yaml --format mermaid\n  pipeline report pipelines/quick.yaml -o report.html"
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -117,6 +117,21 @@ pub enum Command {
         /// for trimesh, MeshLab or Blender
         #[arg(long, value_name = "FORMAT")]
         mesh_format: Option<String>,
+        #[command(flatten)]
+        set: SetArgs,
+        #[command(flatten)]
+        cache: CacheArgs,
+    },
+    /// Write one self-contained HTML file about the pipeline's state in the cache: the graph,
+    /// every stage's state and why, parameters, inputs and outputs, figures, tables and
+    /// training curves
+    #[command(
+        after_help = "Examples:\n  pipeline report pipelines/quick.yaml -o report.html\n  pipeline report pipelines/grasp.yaml --set pg.iterations=800 -o grasp-800.html"
+    )]
+    Report {
+        file: PathBuf,
+        #[arg(short = 'o', long = "output", value_name = "PATH")]
+        output: PathBuf,
         #[command(flatten)]
         set: SetArgs,
         #[command(flatten)]

@@ -1,5 +1,5 @@
 //! The subcommands that work on a pipeline file: `run`, `status`, `check`, `dag`, `export`,
-//! `verify`, `gc`.
+//! `verify`, `gc` (and `report`, in its own module).
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -53,6 +53,9 @@ pub fn dispatch(command: Command) -> Result<u8> {
         Command::Export { file, artifact, output, mesh_format, set, cache } => {
             export(&registry, &file, &artifact, &output, mesh_format.as_deref(), &set.set, &cache)
         }
+        Command::Report { file, output, set, cache } => {
+            crate::report::report(&registry, &file, &set.set, &output, &cache)
+        }
         Command::Stages { kind, json } => kinds::list(&registry, kind.as_deref(), json),
         Command::Exec { kind, inputs, set, seed, out } => {
             kinds::exec(&registry, &kind, &inputs, &set, seed, &out)
@@ -63,7 +66,7 @@ pub fn dispatch(command: Command) -> Result<u8> {
 }
 
 /// Load, apply overrides and validate.
-fn load<'r>(registry: &'r Registry, file: &Path, set: &[String]) -> Result<Plan<'r>> {
+pub(crate) fn load<'r>(registry: &'r Registry, file: &Path, set: &[String]) -> Result<Plan<'r>> {
     let overrides = set
         .iter()
         .map(|s| Override::parse(s))
@@ -73,7 +76,7 @@ fn load<'r>(registry: &'r Registry, file: &Path, set: &[String]) -> Result<Plan<
     Ok(engine::plan(&doc, registry, &overrides).map_err(Usage::from)?)
 }
 
-fn cache_dir(args: &CacheArgs) -> PathBuf {
+pub(crate) fn cache_dir(args: &CacheArgs) -> PathBuf {
     args.cache_dir
         .clone()
         .or_else(|| {
@@ -83,7 +86,7 @@ fn cache_dir(args: &CacheArgs) -> PathBuf {
 }
 
 /// The cache if it exists (reading commands do not create one).
-fn existing_cache(args: &CacheArgs) -> Result<Option<Cache>> {
+pub(crate) fn existing_cache(args: &CacheArgs) -> Result<Option<Cache>> {
     let dir = cache_dir(args);
     if !dir.exists() {
         return Ok(None);
@@ -131,7 +134,7 @@ fn run(
             Some(o) => plan.with_ancestors(o),
             None => (0..plan.stages.len()).collect(),
         };
-        print_status(&plan, &states, cache.as_ref(), Some(&selected), json);
+        print_status(&plan, &states, cache.as_ref(), Some(&selected), json)?;
         return Ok(exit::OK);
     }
     let dir = cache_dir(cache_args);
@@ -156,13 +159,32 @@ fn run(
     Ok(if report.ok { exit::OK } else { exit::STAGE_FAILED })
 }
 
+/// Why a stage is not fresh, as `status` says it: the engine's reasons, then whether an
+/// interrupted run saved a state to resume from and whether the current key's last run failed.
+pub(crate) fn reasons(
+    plan: &Plan<'_>,
+    stage: usize,
+    s: &engine::StageState,
+    cache: Option<&Cache>,
+) -> Result<Vec<String>> {
+    let mut out: Vec<String> = s.reasons.iter().map(|r| r.to_string()).collect();
+    let (Some(cache), Some(key), false) = (cache, s.key, s.fresh) else { return Ok(out) };
+    if let Some(f) = engine::failure::of_key(cache, plan, stage, &key)? {
+        out.push(format!("its last run failed: {}", f.error.join(": ")));
+    }
+    if cache.partial_path(&key).is_file() {
+        out.push("an interrupted run saved its state; the next run resumes it".into());
+    }
+    Ok(out)
+}
+
 fn print_status(
     plan: &Plan<'_>,
     states: &[engine::StageState],
     cache: Option<&Cache>,
     selected: Option<&BTreeSet<usize>>,
     json: bool,
-) {
+) -> Result<()> {
     let mut out = Stdout::default();
     // Whether an interrupted run of the stage's current key saved a state to resume from.
     let resumable = |s: &engine::StageState| {
@@ -171,38 +193,39 @@ fn print_status(
     let rows: Vec<(usize, &engine::StageState)> =
         states.iter().enumerate().filter(|(i, _)| selected.is_none_or(|s| s.contains(i))).collect();
     if json {
-        let stages: Vec<_> = rows
-            .iter()
-            .map(|(i, s)| {
-                let stage = &plan.stages[*i];
-                let mut row = json!({
-                    "name": stage.name,
-                    "fresh": s.fresh,
-                    "reasons": s.reasons.iter().map(|r| r.to_string()).collect::<Vec<_>>(),
-                    "resumable": resumable(s),
-                });
-                if !stage.axes.is_empty() {
-                    row["instance_of"] = json!(stage.instance_of);
-                    row["axes"] = json!(stage.axis_values);
+        let mut stages = Vec::new();
+        for (i, s) in rows {
+            let stage = &plan.stages[i];
+            let mut reasons: Vec<String> = s.reasons.iter().map(|r| r.to_string()).collect();
+            if let (Some(cache), Some(key), false) = (cache, s.key, s.fresh) {
+                if let Some(f) = engine::failure::of_key(cache, plan, i, &key)? {
+                    reasons.push(format!("its last run failed: {}", f.error.join(": ")));
                 }
-                row
-            })
-            .collect();
+            }
+            let mut row = json!({
+                "name": stage.name,
+                "fresh": s.fresh,
+                "reasons": reasons,
+                "resumable": resumable(s),
+            });
+            if !stage.axes.is_empty() {
+                row["instance_of"] = json!(stage.instance_of);
+                row["axes"] = json!(stage.axis_values);
+            }
+            stages.push(row);
+        }
         out.json(&json!({ "stages": stages }));
-        return;
+        return Ok(());
     }
     for (i, s) in rows {
         let name = &plan.stages[i].name;
         if s.fresh {
             out.line(&format!("fresh  {name}"));
         } else {
-            let mut reasons: Vec<String> = s.reasons.iter().map(|r| r.to_string()).collect();
-            if resumable(s) {
-                reasons.push("an interrupted run saved its state; the next run resumes it".into());
-            }
-            out.line(&format!("stale  {name}: {}", reasons.join("; ")));
+            out.line(&format!("stale  {name}: {}", reasons(plan, i, s, cache)?.join("; ")));
         }
     }
+    Ok(())
 }
 
 fn status(
@@ -216,7 +239,7 @@ fn status(
     let cache = existing_cache(cache_args)?;
     let states =
         engine::assess(&plan, cache.as_ref(), &BTreeSet::new()).context("cannot read the cache")?;
-    print_status(&plan, &states, cache.as_ref(), None, json);
+    print_status(&plan, &states, cache.as_ref(), None, json)?;
     Ok(exit::OK)
 }
 

@@ -7,6 +7,7 @@ mod cli;
 mod commands;
 mod kinds;
 mod output;
+mod report;
 
 use std::process::ExitCode;
 

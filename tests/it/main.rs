@@ -8,5 +8,6 @@ mod freshness;
 mod matrix;
 mod parallel;
 mod pipelines;
+mod report;
 mod resume;
 mod support;

@@ -5,6 +5,7 @@
 use std::path::Path;
 use std::process::Command;
 
+use crate::report;
 use crate::support::{read_table, Project};
 
 #[test]
@@ -94,6 +95,22 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
         assert_eq!(t.num_rows(), 3, "{scores}");
         assert!(t.column_by_name("score").is_some(), "{scores}");
     }
+    let curves = std::fs::read(p.join(&format!("{results}/curves.png"))).unwrap();
+    assert_eq!(&curves[..8], b"\x89PNG\r\n\x1a\n");
+    // The report of the run: every stage fresh, every figure inline, the logs as curves.
+    let mut report_args: Vec<&str> = vec![file];
+    report_args.extend(sets.iter().map(String::as_str));
+    let r = report::check(p, &report_args);
+    assert!(r.states.values().all(|s| s == "fresh"), "{file}: {:?}", r.states);
+    let alts: Vec<&str> = r.images.iter().map(|(alt, ..)| alt.as_str()).collect();
+    for figure in ["hist.figure", "render_pg.figure", "render_plain.figure", "curves.figure"] {
+        assert!(alts.contains(&figure), "{file}: no {figure} in {alts:?}");
+    }
+    for log in ["gan.log", "pg.log", "plain.log"] {
+        assert!(alts.contains(&format!("training curves of {log}").as_str()), "{file}: {log}");
+    }
+    assert!(r.texts["stats"].contains("2 rows × 10 columns"), "{}", r.texts["stats"]);
+    assert!(r.bytes < 5 << 20, "{file}: the report is {} bytes", r.bytes);
 }
 
 #[test]

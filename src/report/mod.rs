@@ -1,0 +1,440 @@
+//! `pipeline report`: one self-contained HTML file about a pipeline's current state in the
+//! cache, for a person to read or send: the DAG colored by state, and per stage its kind,
+//! state and why, key, wall time, parameters (those differing from the kind's defaults
+//! marked), inputs and outputs with digests and sizes, every figure inline, every table
+//! summarized, training logs drawn as curves (by `stages::training_curves`, the code of the
+//! stage kind of that name).
+//!
+//! The module gathers a [`Report`] here (reading the cache only through `Cache`'s methods and
+//! the engine's `assess`), then [`html`] writes it; [`dag`] lays out the graph and [`table`]
+//! summarizes tables. Nothing in the report depends on the time it was made, so the same cache
+//! gives the same file. A pipeline never run, a damaged entry or an unreadable object gives a
+//! report that says so at the stage concerned.
+
+mod dag;
+mod html;
+mod table;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{Context as _, Result};
+use cache::{Cache, CacheError, Digest};
+use engine::{failure, Artifact, ArtifactType, Form, Plan, Registry, StageState};
+use serde_json::Value;
+use stages::training_curves::{Figure, Log, TrainingCurvesParams};
+
+use crate::cli::CacheArgs;
+use crate::commands::{cache_dir, existing_cache, load, reasons};
+use crate::exit;
+
+pub use table::TableSummary;
+
+/// The state a stage is shown in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum State {
+    Fresh,
+    Stale,
+    NeverRun,
+    Failed,
+}
+
+impl State {
+    pub fn label(self) -> &'static str {
+        match self {
+            State::Fresh => "fresh",
+            State::Stale => "stale",
+            State::NeverRun => "never run",
+            State::Failed => "failed",
+        }
+    }
+
+    /// The CSS class (and id part) of the state.
+    pub fn class(self) -> &'static str {
+        match self {
+            State::Fresh => "fresh",
+            State::Stale => "stale",
+            State::NeverRun => "never",
+            State::Failed => "failed",
+        }
+    }
+}
+
+/// Everything the report shows.
+pub struct Report {
+    pub pipeline: String,
+    pub origin: String,
+    /// The cache folder, and whether it exists.
+    pub cache: (String, bool),
+    pub stages: Vec<StageReport>,
+    /// The stages in the order their sections appear, in groups (see [`groups`]).
+    pub groups: Vec<Group>,
+    /// Producer → consumer edges, by stage index.
+    pub edges: Vec<(usize, usize)>,
+}
+
+/// Sections shown together under one heading.
+pub struct Group {
+    /// `None` for a stage shown on its own.
+    pub title: Option<String>,
+    pub stages: Vec<usize>,
+}
+
+/// One stage.
+pub struct StageReport {
+    pub name: String,
+    pub kind: String,
+    pub version: u32,
+    pub doc: String,
+    pub state: State,
+    /// Why it is not fresh, as `pipeline status` says it.
+    pub reasons: Vec<String>,
+    /// The current key (known when every input is fresh).
+    pub key: Option<Digest>,
+    pub last_run: Option<LastRun>,
+    pub params: Vec<Param>,
+    pub inputs: Vec<Input>,
+    pub outputs: Vec<Output>,
+}
+
+/// When and how long the stage last ran.
+pub struct LastRun {
+    pub seconds: f64,
+    pub finished_unix: u64,
+    /// Whether that run is the one of the current key (else of an earlier key).
+    pub current: bool,
+}
+
+/// One resolved parameter.
+pub struct Param {
+    /// Dotted inside `with`.
+    pub path: String,
+    pub value: String,
+    /// The kind's default, when it differs (`Some("(unset)")` for a parameter without one).
+    pub default: Option<String>,
+}
+
+/// One connected input.
+pub struct Input {
+    pub port: String,
+    /// `stage.port` it comes from.
+    pub from: String,
+    /// The producer's section.
+    pub from_stage: String,
+    /// Known when the producer is fresh.
+    pub digest: Option<Digest>,
+    pub size: Option<u64>,
+}
+
+/// One output port.
+pub struct Output {
+    pub port: String,
+    pub ty: ArtifactType,
+    pub digest: Option<Digest>,
+    pub size: Option<u64>,
+    pub content: Content,
+}
+
+/// What an output shows.
+pub enum Content {
+    /// The stage has no current result.
+    NotComputed,
+    /// A PNG image.
+    Png(Vec<u8>),
+    /// An SVG document (shown as an image).
+    Svg(Vec<u8>),
+    /// The same figure as the stage's PNG output `port`, not repeated.
+    SameAs(String),
+    Table(TableSummary),
+    /// A training log: its table, and its curves as SVG (or why they cannot be drawn).
+    Log(TableSummary, Result<Vec<u8>, String>, usize),
+    /// A file shown by digest and size only.
+    File,
+    /// The object could not be read or decoded.
+    Unreadable(String),
+}
+
+/// How many rows of a table the report shows.
+pub const HEAD_ROWS: usize = 8;
+
+/// `pipeline report FILE [--set …] -o OUTPUT`.
+pub fn report(
+    registry: &Registry,
+    file: &Path,
+    set: &[String],
+    output: &Path,
+    cache_args: &CacheArgs,
+) -> Result<u8> {
+    let plan = load(registry, file, set)?;
+    let cache = existing_cache(cache_args)?;
+    let report = gather(&plan, cache.as_ref(), &cache_dir(cache_args).display().to_string())?;
+    let text = html::render(&report);
+    write_atomically(output, text.as_bytes())
+        .with_context(|| format!("cannot write `{}`", output.display()))?;
+    let counts = [State::Fresh, State::Stale, State::NeverRun, State::Failed]
+        .map(|s| (s, report.stages.iter().filter(|r| r.state == s).count()))
+        .into_iter()
+        .filter(|(_, n)| *n > 0)
+        .map(|(s, n)| format!("{n} {}", s.label()))
+        .collect::<Vec<_>>();
+    eprintln!(
+        "wrote {} ({} KiB): {} stages, {}",
+        output.display(),
+        text.len().div_ceil(1024),
+        report.stages.len(),
+        counts.join(", ")
+    );
+    Ok(exit::OK)
+}
+
+fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)?;
+    tmp.write_all(bytes)?;
+    tmp.as_file().sync_all()?;
+    tmp.persist(path).map_err(|e| e.error)?;
+    Ok(())
+}
+
+/// Gathers the report of `plan` against `cache` (`None`: there is no cache yet).
+pub fn gather(plan: &Plan<'_>, cache: Option<&Cache>, cache_dir: &str) -> Result<Report> {
+    let states = engine::assess(plan, cache, &BTreeSet::new()).context("cannot read the cache")?;
+    let mut stages = Vec::with_capacity(plan.stages.len());
+    for (i, state) in states.iter().enumerate() {
+        stages.push(stage_report(plan, &states, i, state, cache)?);
+    }
+    let edges = plan
+        .stages
+        .iter()
+        .enumerate()
+        .flat_map(|(i, s)| s.inputs.values().map(move |src| (src.stage, i)))
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    Ok(Report {
+        pipeline: plan.name.clone(),
+        origin: plan.origin.clone(),
+        cache: (cache_dir.to_string(), cache.is_some()),
+        stages,
+        groups: groups(plan),
+        edges,
+    })
+}
+
+/// The order of the sections: every stage on its own, in plan order.
+///
+/// Sweeps hook in here: instances of one matrix stage (`PlannedStage::instance_of`) become one
+/// group titled by the stage as written, and `compare` stages move to the top.
+fn groups(plan: &Plan<'_>) -> Vec<Group> {
+    let compare = |i: &usize| plan.stages[*i].kind.kind() == "compare";
+    let (top, rest): (Vec<usize>, Vec<usize>) = (0..plan.stages.len()).partition(compare);
+    top.into_iter().chain(rest).map(|i| Group { title: None, stages: vec![i] }).collect()
+}
+
+fn stage_report(
+    plan: &Plan<'_>,
+    states: &[StageState],
+    i: usize,
+    state: &StageState,
+    cache: Option<&Cache>,
+) -> Result<StageReport> {
+    let stage = &plan.stages[i];
+    let mut why = reasons(plan, i, state, cache)?;
+    let failed = match (cache, &state.key) {
+        (Some(c), Some(key)) if !state.fresh => failure::of_key(c, plan, i, key)?.is_some(),
+        _ => false,
+    };
+    if let (Some(c), Some(key), false) = (cache, &state.key, state.fresh) {
+        if c.entry_is_damaged(key)? {
+            why.push(format!(
+                "its cache entry `{}` is damaged (it does not parse); the next run recomputes it",
+                c.entry_path(key).display()
+            ));
+        }
+    }
+    let never = state.reasons.len() == 1 && state.reasons[0] == engine::Reason::NeverRun;
+    let shown = if state.fresh {
+        State::Fresh
+    } else if failed {
+        State::Failed
+    } else if never {
+        State::NeverRun
+    } else {
+        State::Stale
+    };
+    let inputs = stage
+        .inputs
+        .iter()
+        .map(|(port, src)| {
+            let digest = states[src.stage].outputs.as_ref().and_then(|o| o.get(&src.port)).copied();
+            Input {
+                port: port.clone(),
+                from: format!("{}.{}", plan.stages[src.stage].name, src.port),
+                from_stage: plan.stages[src.stage].name.clone(),
+                digest,
+                size: digest.and_then(|d| cache.and_then(|c| c.object_size(&d))),
+            }
+        })
+        .collect();
+    Ok(StageReport {
+        name: stage.name.clone(),
+        kind: stage.kind.kind().to_string(),
+        version: stage.kind.version(),
+        doc: stage.kind.doc().to_string(),
+        state: shown,
+        reasons: why,
+        key: state.key,
+        last_run: last_run(plan, i, state, cache)?,
+        params: params(&stage.params, &stage.kind.defaults()),
+        inputs,
+        outputs: outputs(plan, i, state, cache),
+    })
+}
+
+/// The run behind the current result, or else the stage's last run under another key.
+fn last_run(
+    plan: &Plan<'_>,
+    i: usize,
+    state: &StageState,
+    cache: Option<&Cache>,
+) -> Result<Option<LastRun>, CacheError> {
+    let Some(cache) = cache else { return Ok(None) };
+    if let (true, Some(key)) = (state.fresh, state.key) {
+        if let Some(e) = cache.get_entry(&key)? {
+            return Ok(Some(LastRun {
+                seconds: e.seconds,
+                finished_unix: e.finished_unix,
+                current: true,
+            }));
+        }
+    }
+    let Some(last) = cache.get_ref(&engine::fresh::ref_name(plan, i))? else { return Ok(None) };
+    Ok(cache.get_entry(&last)?.map(|e| LastRun {
+        seconds: e.seconds,
+        finished_unix: e.finished_unix,
+        current: Some(last) == state.key,
+    }))
+}
+
+/// The resolved parameters, flattened to dotted paths, each with the default it differs from.
+fn params(resolved: &Value, defaults: &Value) -> Vec<Param> {
+    let mut flat = BTreeMap::new();
+    flatten("", resolved, &mut flat);
+    let mut flat_defaults = BTreeMap::new();
+    flatten("", defaults, &mut flat_defaults);
+    flat.into_iter()
+        .map(|(path, value)| {
+            let default = match flat_defaults.get(&path) {
+                Some(d) if d == &value => None,
+                Some(d) => Some(show(d)),
+                None => Some("(unset)".to_string()),
+            };
+            Param { path, value: show(&value), default }
+        })
+        .collect()
+}
+
+fn flatten(prefix: &str, value: &Value, out: &mut BTreeMap<String, Value>) {
+    match value {
+        Value::Object(map) if !map.is_empty() => {
+            for (k, v) in map {
+                let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                flatten(&path, v, out);
+            }
+        }
+        Value::Null if prefix.is_empty() => {}
+        v => {
+            out.insert(prefix.to_string(), v.clone());
+        }
+    }
+}
+
+fn show(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        v => v.to_string(),
+    }
+}
+
+/// Every output port with what it shows.
+fn outputs(plan: &Plan<'_>, i: usize, state: &StageState, cache: Option<&Cache>) -> Vec<Output> {
+    let ports = plan.stages[i].kind.outputs();
+    let png_port = ports.iter().find(|p| p.ty.name == "figure").map(|p| p.name);
+    ports
+        .iter()
+        .map(|port| {
+            let digest = state.outputs.as_ref().and_then(|o| o.get(port.name)).copied();
+            let size = digest.and_then(|d| cache.and_then(|c| c.object_size(&d)));
+            let content = match (digest, cache) {
+                (Some(d), Some(c)) => match (port.ty.name, png_port) {
+                    ("svg", Some(png)) => Content::SameAs(png.to_string()),
+                    _ => content(c, &d, &port.ty, &plan.stages[i].name),
+                },
+                _ => Content::NotComputed,
+            };
+            Output { port: port.name.to_string(), ty: port.ty, digest, size, content }
+        })
+        .collect()
+}
+
+/// What the object `digest` (of type `ty`) shows.
+fn content(cache: &Cache, digest: &Digest, ty: &ArtifactType, stage: &str) -> Content {
+    let shows = matches!(ty.form, Form::Table) || matches!(ty.name, "figure" | "svg");
+    if !shows {
+        return Content::File;
+    }
+    let bytes = match cache.get_object(digest) {
+        Ok(b) => b,
+        Err(CacheError::Corrupt { .. }) => {
+            return Content::Unreadable(
+                "the stored object is corrupt (removed; the next run recomputes the stage)".into(),
+            )
+        }
+        Err(CacheError::MissingObject { .. }) => {
+            return Content::Unreadable("the stored object is missing".into())
+        }
+        Err(e) => return Content::Unreadable(error_text(&e)),
+    };
+    match ty.name {
+        "figure" => return Content::Png(bytes),
+        "svg" => return Content::Svg(bytes),
+        _ => {}
+    }
+    let batch = match engine::artifact::decode(bytes, ty) {
+        Ok(Artifact::Table(t)) => t,
+        Ok(Artifact::File(_)) => return Content::File,
+        Err(e) => return Content::Unreadable(error_text(&e)),
+    };
+    let summary = TableSummary::of(&batch, HEAD_ROWS);
+    if ty.name == "log" {
+        let window = curves_window(batch.num_rows());
+        let curves = Log::from_table(stage, &batch)
+            .and_then(|log| {
+                let params =
+                    TrainingCurvesParams { moving_average: window as u32, ..Default::default() };
+                Figure::new(vec![log], &params)?.svg()
+            })
+            .map(String::into_bytes)
+            .map_err(|e| error_text(&e));
+        return Content::Log(summary, curves, window);
+    }
+    Content::Table(summary)
+}
+
+/// The moving-average window the report draws a log of `rows` iterations with: none for short
+/// logs, about a fiftieth of the log otherwise.
+fn curves_window(rows: usize) -> usize {
+    if rows < 100 {
+        0
+    } else {
+        (rows / 50).max(2)
+    }
+}
+
+fn error_text(e: &(dyn std::error::Error + 'static)) -> String {
+    engine::exec::error_chain(e).join(": ")
+}
