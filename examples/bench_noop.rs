@@ -16,44 +16,15 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+#[path = "common/shapes.rs"]
+mod shapes;
+use shapes::{chain, fan};
+
 fn binary() -> PathBuf {
     let exe = std::env::current_exe().expect("current exe");
     // target/<profile>/examples/bench_noop → target/<profile>/pipeline
     let dir = exe.parent().and_then(Path::parent).expect("target dir");
     dir.join(format!("pipeline{}", std::env::consts::EXE_SUFFIX))
-}
-
-fn chain(n: usize) -> String {
-    let mut s = String::from(
-        "name: chain\nseed: 1\nstages:\n  s0: { kind: constant, with: { value: 1, rows: 100 } }\n",
-    );
-    for i in 1..n {
-        s.push_str(
-            &format!(
-                "  s{i}: {{ kind: add, inputs: {{ a: s{}.sum }}, with: {{ offset: {i} }} }}\n",
-                i - 1
-            )
-            .replace("s0.sum", "s0.value"),
-        );
-    }
-    s
-}
-
-fn fan(n: usize) -> String {
-    let mut s = String::from(
-        "name: fan\nseed: 1\nstages:\n  root: { kind: constant, with: { value: 1, rows: 100 } }\n",
-    );
-    let leaves = n - 2;
-    for i in 0..leaves {
-        s.push_str(&format!(
-            "  leaf{i}: {{ kind: add, inputs: {{ a: root.value }}, with: {{ offset: {i} }} }}\n"
-        ));
-    }
-    s.push_str("  total:\n    kind: sum\n    inputs:\n");
-    for i in 0..leaves {
-        s.push_str(&format!("      t{i}: leaf{i}.sum\n"));
-    }
-    s
 }
 
 fn time_run(bin: &Path, dir: &Path, file: &str) -> f64 {
