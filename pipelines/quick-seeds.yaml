@@ -69,6 +69,13 @@ stages:
   quality_plain:
     kind: grasp_quality
     inputs: { meshes: mesh_plain.meshes }
+  curves:
+    kind: training_curves
+    inputs: { pg: pg.log, plain: plain.log }
+    with:
+      title: "After the branch point: PG finetune against plain continuation (quick run)"
+      moving_average: 10
+      labels: { pg: "PG finetune (minimize)", plain: "plain continuation" }
   effect:
     kind: compare
     inputs: { treatment: "quality_pg.scores[*]", control: "quality_plain.scores[*]" }
@@ -83,5 +90,6 @@ outputs:
   effect.svg: results/quick-seeds/forest.svg
   quality_pg.scores[*]: results/quick-seeds/scores_pg.parquet
   quality_plain.scores[*]: results/quick-seeds/scores_plain.parquet
+  curves.figure: results/quick-seeds/curves_{seed}.png
   pg.log: results/quick-seeds/log_pg_{seed}.parquet
   plain.log: results/quick-seeds/log_plain_{seed}.parquet

@@ -7,7 +7,7 @@
 
 use std::fmt::Write;
 
-use super::html::escape;
+use super::html::{escape, stage_id};
 use super::State;
 
 /// Most stages stacked in one column before it wraps.
@@ -150,8 +150,8 @@ pub fn svg(nodes: &[Node<'_>], edges: &[(usize, usize)]) -> String {
         let kind = escape(&cut(node.kind));
         let _ = write!(
             out,
-            r##"<a href="#stage-{id}"><g class="node {class}"><title>{name} ({kind}): {state}</title><rect x="{x:.1}" y="{y:.1}" width="{w:.1}" height="{h:.1}" rx="6"/><text x="{tx:.1}" y="{ny:.1}" class="name">{name}</text><text x="{tx:.1}" y="{ky:.1}" class="kind">{kind}</text></g></a>"##,
-            id = escape(node.name),
+            r##"<a href="#{id}"><g class="node {class}"><title>{name} ({kind}): {state}</title><rect x="{x:.1}" y="{y:.1}" width="{w:.1}" height="{h:.1}" rx="6"/><text x="{tx:.1}" y="{ny:.1}" class="name">{name}</text><text x="{tx:.1}" y="{ky:.1}" class="kind">{kind}</text></g></a>"##,
+            id = escape(&stage_id(node.name)),
             class = node.state.class(),
             state = node.state.label(),
             tx = x + 10.0,

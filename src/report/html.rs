@@ -27,6 +27,24 @@ pub fn escape(s: &str) -> String {
     out
 }
 
+/// The element id of a stage's section: `stage-` and the name, every character outside
+/// `[A-Za-z0-9_-]` (such as the `@`, `=` and `,` of an instance name) written as `.` and its
+/// UTF-8 bytes in hex, so that ids are plain and distinct (`.` never occurs in a stage name).
+pub fn stage_id(name: &str) -> String {
+    let mut out = String::from("stage-");
+    for c in name.chars() {
+        if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+            out.push(c);
+        } else {
+            let mut buf = [0u8; 4];
+            for b in c.encode_utf8(&mut buf).bytes() {
+                out.push_str(&format!(".{b:02x}"));
+            }
+        }
+    }
+    out
+}
+
 const STYLE: &str = r#"
 :root { --fresh: #2e7d32; --fresh-bg: #e8f5e9; --stale: #b26a00; --stale-bg: #fff4d6;
   --never: #6b7280; --never-bg: #f1f3f5; --failed: #c62828; --failed-bg: #fdecea; --line: #d9dde3; }
@@ -36,6 +54,8 @@ body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans",
 main { max-width: 1180px; margin: 0 auto; padding: 20px 28px 60px; }
 h1 { font-size: 26px; margin: 8px 0 2px; }
 h2 { font-size: 20px; margin: 0 0 6px; }
+h2.part { font-size: 22px; margin: 30px 0 4px; }
+div.group { border-left: 3px solid #c8d1dc; padding-left: 14px; margin: 18px 0; }
 h3 { font-size: 15px; margin: 16px 0 6px; color: #444c56; }
 a { color: #0b5cad; text-decoration: none; }
 a:hover { text-decoration: underline; }
@@ -100,12 +120,19 @@ pub fn render(report: &Report) -> String {
     header(&mut h, report);
     graph(&mut h, report);
     overview(&mut h, report);
-    for group in &report.groups {
-        if let Some(title) = &group.title {
-            let _ = writeln!(h, "<h2 class=\"group\">{}</h2>", escape(title));
+    let mut compare_heading = false;
+    for (n, group) in report.groups.iter().enumerate() {
+        let is_compare = group.stages.iter().all(|&i| report.stages[i].kind == "compare");
+        if n == 0 && is_compare {
+            h.push_str("<h2 class=\"part\">Comparisons</h2>\n");
+            compare_heading = true;
+        } else if compare_heading && !is_compare {
+            h.push_str("<h2 class=\"part\">Every stage</h2>\n");
+            compare_heading = false;
         }
-        for &i in &group.stages {
-            stage(&mut h, &report.stages[i]);
+        match &group.title {
+            Some(title) => instance_group(&mut h, report, title, &group.stages),
+            None => group.stages.iter().for_each(|&i| stage(&mut h, &report.stages[i])),
         }
     }
     let _ = writeln!(
@@ -182,8 +209,8 @@ fn overview(h: &mut String, report: &Report) {
             .unwrap_or_else(|| "–".into());
         let _ = writeln!(
             h,
-            "<tr><td><a href=\"#stage-{id}\">{name}</a></td><td>{kind}</td><td><span class=\"badge {class}\">{state}</span></td><td class=\"num\">{time}</td><td><code>{key}</code></td></tr>",
-            id = escape(&s.name),
+            "<tr><td><a href=\"#{id}\">{name}</a></td><td>{kind}</td><td><span class=\"badge {class}\">{state}</span></td><td class=\"num\">{time}</td><td><code>{key}</code></td></tr>",
+            id = escape(&stage_id(&s.name)),
             name = escape(&s.name),
             kind = escape(&s.kind),
             class = s.state.class(),
@@ -194,11 +221,58 @@ fn overview(h: &mut String, report: &Report) {
     h.push_str("</table></div>\n</section>\n");
 }
 
-fn stage(h: &mut String, s: &StageReport) {
-    let id = escape(&s.name);
+/// The instances of one expanded stage: a table of their axis values and states, then their
+/// sections.
+fn instance_group(h: &mut String, report: &Report, title: &str, members: &[usize]) {
+    let axes: std::collections::BTreeSet<&String> =
+        members.iter().flat_map(|&i| report.stages[i].axes.keys()).collect();
+    let kind = report.stages[members[0]].kind.as_str();
     let _ = writeln!(
         h,
-        "<section class=\"card stage {class}\" id=\"stage-{id}\">\n<h2><a href=\"#stage-{id}\">{id}</a> <span class=\"kind\">{kind} v{version}</span> <span class=\"badge {class}\">{state}</span></h2>",
+        "<div class=\"group\" id=\"group-{}\">\n<section class=\"card\"><h2>{} <span class=\"kind\">{} · {} instances over {}</span></h2>",
+        escape(&stage_id(title)["stage-".len()..]),
+        escape(title),
+        escape(kind),
+        members.len(),
+        escape(&axes.iter().map(|a| a.as_str()).collect::<Vec<_>>().join(", "))
+    );
+    h.push_str("<div class=\"scroll\"><table>\n<tr><th>instance</th>");
+    for a in &axes {
+        let _ = write!(h, "<th>{}</th>", escape(a));
+    }
+    h.push_str("<th>state</th><th>wall time</th></tr>\n");
+    for &i in members {
+        let s = &report.stages[i];
+        let _ = write!(
+            h,
+            "<tr><td><a href=\"#{}\">{}</a></td>",
+            escape(&stage_id(&s.name)),
+            escape(&s.name)
+        );
+        for a in &axes {
+            let _ = write!(h, "<td>{}</td>", escape(s.axes.get(*a).map_or("–", String::as_str)));
+        }
+        let _ = writeln!(
+            h,
+            "<td><span class=\"badge {}\">{}</span></td><td class=\"num\">{}</td></tr>",
+            s.state.class(),
+            s.state.label(),
+            s.last_run.as_ref().map(|r| duration(r.seconds)).unwrap_or_else(|| "–".into())
+        );
+    }
+    h.push_str("</table></div>\n</section>\n");
+    for &i in members {
+        stage(h, &report.stages[i]);
+    }
+    h.push_str("</div>\n");
+}
+
+fn stage(h: &mut String, s: &StageReport) {
+    let id = escape(&stage_id(&s.name));
+    let name = escape(&s.name);
+    let _ = writeln!(
+        h,
+        "<section class=\"card stage {class}\" id=\"{id}\" data-stage=\"{name}\">\n<h2><a href=\"#{id}\">{name}</a> <span class=\"kind\">{kind} v{version}</span> <span class=\"badge {class}\">{state}</span></h2>",
         class = s.state.class(),
         kind = escape(&s.kind),
         version = s.version,
@@ -282,9 +356,9 @@ fn inputs(h: &mut String, s: &StageReport) {
     for i in &s.inputs {
         let _ = writeln!(
             h,
-            "<tr><td><code>{}</code></td><td><a href=\"#stage-{}\"><code>{}</code></a></td><td>{}</td><td class=\"num\">{}</td></tr>",
+            "<tr><td><code>{}</code></td><td><a href=\"#{}\"><code>{}</code></a></td><td>{}</td><td class=\"num\">{}</td></tr>",
             escape(&i.port),
-            escape(&i.from_stage),
+            escape(&stage_id(&i.from_stage)),
             escape(&i.from),
             digest_cell(i.digest.as_ref()),
             i.size.map(bytes).unwrap_or_else(|| "–".into())
@@ -555,6 +629,14 @@ pub fn date(unix: u64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stage_ids_are_plain_and_distinct() {
+        assert_eq!(stage_id("pg"), "stage-pg");
+        assert_eq!(stage_id("pg@seed=1,lr=0.5"), "stage-pg.40seed.3d1.2clr.3d0.2e5");
+        assert_ne!(stage_id("a@b"), stage_id("a_40b"));
+        assert_eq!(stage_id("é"), "stage-.c3.a9");
+    }
 
     #[test]
     fn text_is_escaped_for_content_and_attributes() {

@@ -21,6 +21,7 @@ use std::path::Path;
 
 use anyhow::{Context as _, Result};
 use cache::{Cache, CacheError, Digest};
+use engine::plan::show_input_name;
 use engine::{failure, Artifact, ArtifactType, Form, Plan, Registry, StageState};
 use serde_json::Value;
 use stages::training_curves::{Figure, Log, TrainingCurvesParams};
@@ -76,14 +77,18 @@ pub struct Report {
 
 /// Sections shown together under one heading.
 pub struct Group {
-    /// `None` for a stage shown on its own.
+    /// The stage as written, for the instances of an expanded stage; `None` for a stage shown
+    /// on its own.
     pub title: Option<String>,
     pub stages: Vec<usize>,
 }
 
 /// One stage.
 pub struct StageReport {
+    /// The instance name (`stage@axis=value,…` for an instance of an expanded stage).
     pub name: String,
+    /// Axis name → value label; empty for a stage that is not expanded.
+    pub axes: BTreeMap<String, String>,
     pub kind: String,
     pub version: u32,
     pub doc: String,
@@ -207,13 +212,8 @@ pub fn gather(plan: &Plan<'_>, cache: Option<&Cache>, cache_dir: &str) -> Result
     for (i, state) in states.iter().enumerate() {
         stages.push(stage_report(plan, &states, i, state, cache)?);
     }
-    let edges = plan
-        .stages
-        .iter()
-        .enumerate()
-        .flat_map(|(i, s)| s.inputs.values().map(move |src| (src.stage, i)))
-        .collect::<BTreeSet<_>>()
-        .into_iter()
+    let edges = (0..plan.stages.len())
+        .flat_map(|i| plan.dependencies(i).into_iter().map(move |d| (d, i)))
         .collect();
     Ok(Report {
         pipeline: plan.name.clone(),
@@ -225,14 +225,25 @@ pub fn gather(plan: &Plan<'_>, cache: Option<&Cache>, cache_dir: &str) -> Result
     })
 }
 
-/// The order of the sections: every stage on its own, in plan order.
-///
-/// Sweeps hook in here: instances of one matrix stage (`PlannedStage::instance_of`) become one
-/// group titled by the stage as written, and `compare` stages move to the top.
+/// The order of the sections: `compare` stages first (the result of a sweep), then every stage
+/// in plan order, the instances of one expanded stage (`PlannedStage::instance_of`, which the
+/// plan keeps together) in one group titled by the stage as written.
 fn groups(plan: &Plan<'_>) -> Vec<Group> {
     let compare = |i: &usize| plan.stages[*i].kind.kind() == "compare";
     let (top, rest): (Vec<usize>, Vec<usize>) = (0..plan.stages.len()).partition(compare);
-    top.into_iter().chain(rest).map(|i| Group { title: None, stages: vec![i] }).collect()
+    let mut groups: Vec<Group> = Vec::new();
+    for i in top.into_iter().chain(rest) {
+        let stage = &plan.stages[i];
+        if stage.axes.is_empty() {
+            groups.push(Group { title: None, stages: vec![i] });
+            continue;
+        }
+        match groups.last_mut() {
+            Some(g) if g.title.as_deref() == Some(stage.instance_of.as_str()) => g.stages.push(i),
+            _ => groups.push(Group { title: Some(stage.instance_of.clone()), stages: vec![i] }),
+        }
+    }
+    groups
 }
 
 fn stage_report(
@@ -266,13 +277,14 @@ fn stage_report(
     } else {
         State::Stale
     };
-    let inputs = stage
-        .inputs
-        .iter()
-        .map(|(port, src)| {
+    let inputs = plan
+        .input_slots(i)
+        .into_iter()
+        .map(|slot| {
+            let src = slot.source;
             let digest = states[src.stage].outputs.as_ref().and_then(|o| o.get(&src.port)).copied();
             Input {
-                port: port.clone(),
+                port: show_input_name(&slot.key),
                 from: format!("{}.{}", plan.stages[src.stage].name, src.port),
                 from_stage: plan.stages[src.stage].name.clone(),
                 digest,
@@ -282,6 +294,7 @@ fn stage_report(
         .collect();
     Ok(StageReport {
         name: stage.name.clone(),
+        axes: stage.axes.clone(),
         kind: stage.kind.kind().to_string(),
         version: stage.kind.version(),
         doc: stage.kind.doc().to_string(),

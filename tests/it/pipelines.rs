@@ -169,9 +169,9 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     let mut args: Vec<&str> = vec!["run", file, "--json"];
     args.extend(sets.iter().map(String::as_str));
     let first = p.run(&args).ok();
-    // prior, then 3 instances of each of the 9 stages of a chain, then the comparison (a tiny
-    // GAN can give two instances identical samples, whose downstream keys then coincide).
-    assert_eq!(first.statuses().len(), 1 + 3 * 9 + 1, "{}", first.stdout);
+    // prior, then 3 instances of each of the 10 stages that follow gan, then the comparison (a
+    // tiny GAN can give two instances identical samples, whose downstream keys then coincide).
+    assert_eq!(first.statuses().len(), 1 + 3 * 10 + 1, "{}", first.stdout);
     assert!(first.with_status("ran").len() > 20, "{}", first.stdout);
     assert!(first.statuses().values().all(|s| s == "ran" || s == "cached"));
     assert!(p.run(&args).ok().with_status("ran").is_empty());
@@ -183,4 +183,22 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     assert_eq!(scores.num_rows(), 9);
     assert!(scores.column_by_name("seed").is_some());
     assert!(p.join("results/quick-seeds/log_pg_3.parquet").exists());
+    assert!(p.join("results/quick-seeds/curves_2.png").exists());
+    // The report puts the comparison first, then the instances of each stage together.
+    let mut report_args = vec![file];
+    report_args.extend(sets.iter().map(String::as_str));
+    let r = report::check(&p, &report_args);
+    assert_eq!(r.order.len(), 32);
+    assert_eq!(r.order[..2], ["effect", "prior"]);
+    assert_eq!(r.order[2..5], ["gan@seed=1", "gan@seed=2", "gan@seed=3"]);
+    assert!(r.states.values().all(|s| s == "fresh"), "{:?}", r.states);
+    let alts: Vec<&str> = r.images.iter().map(|(alt, ..)| alt.as_str()).collect();
+    assert!(alts.contains(&"effect.figure"), "{alts:?}");
+    assert!(alts.contains(&"curves@seed=3.figure"), "{alts:?}");
+    assert!(r.texts["effect"].contains("4 rows"), "{}", r.texts["effect"]);
+    let html = std::fs::read_to_string(p.join("report.html")).unwrap();
+    assert!(
+        html.contains("<h2>gan <span class=\"kind\">train_gan · 3 instances over seed</span></h2>")
+    );
+    assert!(html.find("Comparisons").unwrap() < html.find("Every stage").unwrap());
 }

@@ -14,6 +14,8 @@ use crate::support::{Project, CHAIN};
 
 /// What [`check`] found in a report.
 pub struct Checked {
+    /// The order of the stage sections.
+    pub order: Vec<String>,
     /// Stage name → the state class of its section (`fresh`, `stale`, `never`, `failed`).
     pub states: BTreeMap<String, String>,
     /// Stage name → the text of its section.
@@ -63,18 +65,20 @@ pub fn structure(html: &str) -> Checked {
         doc.descendants().filter(|n| n.has_tag_name("style")).filter_map(|n| n.text()).collect();
     assert!(!style.contains("url(") && !style.contains("@import"), "external style");
     // Every link inside the file names an element that exists.
-    let ids: std::collections::BTreeSet<&str> =
-        doc.descendants().filter_map(|n| n.attribute("id")).collect();
+    let all_ids: Vec<&str> = doc.descendants().filter_map(|n| n.attribute("id")).collect();
+    let unique: std::collections::BTreeSet<&str> = all_ids.iter().copied().collect();
+    assert_eq!(unique.len(), all_ids.len(), "ids are unique");
     for href in doc.descendants().filter_map(|n| n.attribute("href")) {
         let target = href.strip_prefix('#').unwrap_or_else(|| panic!("href {href}"));
-        assert!(ids.contains(target), "dangling link {href}");
+        assert!(unique.contains(target), "dangling link {href}");
     }
     let mut states = BTreeMap::new();
     let mut texts = BTreeMap::new();
+    let mut ids = BTreeMap::new();
     for section in doc.descendants().filter(|n| n.has_tag_name("section")) {
-        let Some(name) = section.attribute("id").and_then(|i| i.strip_prefix("stage-")) else {
-            continue;
-        };
+        let Some(name) = section.attribute("data-stage") else { continue };
+        let id = section.attribute("id").expect("a stage section has an id");
+        assert!(id.starts_with("stage-"), "{name}: id {id}");
         let classes: Vec<&str> = section.attribute("class").unwrap_or("").split(' ').collect();
         assert!(classes.contains(&"stage"), "{name}: {classes:?}");
         let state = classes.iter().find(|c| ["fresh", "stale", "never", "failed"].contains(c));
@@ -83,6 +87,7 @@ pub fn structure(html: &str) -> Checked {
         let text: String =
             section.descendants().filter(Node::is_text).filter_map(|n| n.text()).collect();
         texts.insert(name.to_string(), text);
+        ids.insert(name.to_string(), id.to_string());
     }
     // The graph links every stage's section and shows its state.
     let graph = doc
@@ -90,9 +95,10 @@ pub fn structure(html: &str) -> Checked {
         .find(|n| n.has_tag_name("svg") && n.attribute("class") == Some("dag"))
         .expect("the graph");
     for (name, state) in &states {
+        let href = format!("#{}", ids[name]);
         let link = graph
             .descendants()
-            .find(|n| n.attribute("href") == Some(&format!("#stage-{name}")))
+            .find(|n| n.attribute("href") == Some(href.as_str()))
             .unwrap_or_else(|| panic!("no node links {name}"));
         let g = link.first_element_child().unwrap();
         assert_eq!(g.attribute("class"), Some(format!("node {state}").as_str()), "{name}");
@@ -114,7 +120,9 @@ pub fn structure(html: &str) -> Checked {
         }
         images.push((alt, kind, w, h));
     }
-    Checked { states, texts, images, bytes: html.len() }
+    let order =
+        doc.descendants().filter_map(|n| n.attribute("data-stage")).map(str::to_string).collect();
+    Checked { order, states, texts, images, bytes: html.len() }
 }
 
 /// Decodes a PNG fully; its size.

@@ -208,4 +208,3 @@ impl Figure {
         points
     }
 }
-
