@@ -188,7 +188,7 @@ Promise.all(Array.from(document.images).map(img => img.decode().then(
 """
 
 
-def check(report, screenshot, crop, crop_height, width, chromium):
+def check(report, screenshot, crop, crop_top, crop_height, width, chromium):
     url = "file://" + os.path.abspath(report)
     problems = []
     with tempfile.TemporaryDirectory(prefix="browser-check-") as profile:
@@ -242,7 +242,8 @@ def check(report, screenshot, crop, crop_height, width, chromium):
             if crop:
                 shot = page.call(
                     "Page.captureScreenshot", format="png", captureBeyondViewport=True,
-                    clip={"x": 0, "y": 0, "width": width, "height": min(crop_height, height), "scale": 1},
+                    clip={"x": 0, "y": crop_top, "width": width,
+                          "height": max(1, min(crop_height, height - crop_top)), "scale": 1},
                 )
                 with open(crop, "wb") as f:
                     f.write(base64.b64decode(shot["data"]))
@@ -259,7 +260,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("report")
     ap.add_argument("--screenshot", default="report.png", help="full-page PNG to write")
-    ap.add_argument("--crop", help="also write the top of the page to this PNG")
+    ap.add_argument("--crop", help="also write a part of the page (the top by default) to this PNG")
+    ap.add_argument("--crop-top", type=int, default=0, help="where the part starts, in CSS pixels")
     ap.add_argument("--crop-height", type=int, default=1400)
     ap.add_argument("--width", type=int, default=1280, help="viewport width in CSS pixels")
     ap.add_argument("--chromium", help="the browser binary")
@@ -267,7 +269,7 @@ def main():
     if not os.path.isfile(args.report):
         sys.exit(f"no such file: {args.report}")
     facts, problems = check(
-        args.report, args.screenshot, args.crop, args.crop_height, args.width,
+        args.report, args.screenshot, args.crop, args.crop_top, args.crop_height, args.width,
         find_chromium(args.chromium),
     )
     print(json.dumps({"report": args.report, "screenshot": args.screenshot, **facts,

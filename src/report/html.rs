@@ -87,6 +87,7 @@ tr.changed td { font-weight: 600; }
 tr.changed td.default { font-weight: normal; color: #57606a; }
 .scroll { overflow-x: auto; max-width: 100%; }
 .dag-box { overflow: auto; max-height: 720px; border: 1px solid #eceef1; border-radius: 6px; background: #fcfcfd; }
+svg.dag.fit { max-width: 100%; height: auto; }
 svg.dag .edges path { fill: none; stroke: #8a8f98; stroke-width: 1.3; }
 svg.dag rect { stroke-width: 1.5; }
 svg.dag .fresh rect { fill: var(--fresh-bg); stroke: var(--fresh); }
@@ -204,7 +205,12 @@ fn overview(h: &mut String, report: &Report) {
             .last_run
             .as_ref()
             .map(|r| {
-                format!("{}{}", duration(r.seconds), if r.current { "" } else { " (earlier run)" })
+                let note = match (r.failed, r.current) {
+                    (true, _) => " (failed)",
+                    (false, false) => " (earlier run)",
+                    (false, true) => "",
+                };
+                format!("{}{note}", duration(r.seconds))
             })
             .unwrap_or_else(|| "–".into());
         let _ = writeln!(
@@ -295,6 +301,14 @@ fn stage(h: &mut String, s: &StageReport) {
         None => h.push_str("<dt>key</dt><dd>not known until its inputs are computed</dd>"),
     }
     match &s.last_run {
+        Some(r) if r.failed => {
+            let _ = write!(
+                h,
+                "<dt>last run</dt><dd>failed after {} of wall time, at {}</dd>",
+                duration(r.seconds),
+                date(r.finished_unix)
+            );
+        }
         Some(r) => {
             let which = if r.current { "" } else { " (an earlier run, under another key)" };
             let _ = write!(
@@ -313,37 +327,40 @@ fn stage(h: &mut String, s: &StageReport) {
     h.push_str("</section>\n");
 }
 
+/// The parameters that differ from the kind's defaults, then every parameter (folded).
 fn params(h: &mut String, s: &StageReport) {
     if s.params.is_empty() {
         return;
     }
-    let changed = s.params.iter().filter(|p| p.default.is_some()).count();
+    let changed: Vec<&super::Param> = s.params.iter().filter(|p| p.default.is_some()).collect();
     let _ = writeln!(
         h,
-        "<h3>Parameters</h3>\n<p class=\"meta\">{changed} of {} differ from the kind's defaults (bold).</p>",
-        s.params.len()
+        "<h3>Parameters</h3>\n<p class=\"meta\">{} of {} differ from the kind's defaults{}.</p>",
+        changed.len(),
+        s.params.len(),
+        if changed.is_empty() { "" } else { " (bold)" }
     );
+    if !changed.is_empty() {
+        param_table(h, &changed);
+    }
+    let _ = writeln!(h, "<details><summary>all {} parameters</summary>", s.params.len());
+    param_table(h, &s.params.iter().collect::<Vec<_>>());
+    h.push_str("</details>\n");
+}
+
+fn param_table(h: &mut String, params: &[&super::Param]) {
     h.push_str("<div class=\"scroll\"><table class=\"params\">\n<tr><th>parameter</th><th>value</th><th>default</th></tr>\n");
-    for p in &s.params {
-        match &p.default {
-            Some(d) => {
-                let _ = writeln!(
-                    h,
-                    "<tr class=\"changed\"><td><code>{}</code></td><td><code>{}</code></td><td class=\"default\"><code>{}</code></td></tr>",
-                    escape(&p.path),
-                    escape(&p.value),
-                    escape(d)
-                );
-            }
-            None => {
-                let _ = writeln!(
-                    h,
-                    "<tr><td><code>{}</code></td><td><code>{}</code></td><td></td></tr>",
-                    escape(&p.path),
-                    escape(&p.value)
-                );
-            }
-        }
+    for p in params {
+        let (class, default) = match &p.default {
+            Some(d) => (" class=\"changed\"", format!("<code>{}</code>", escape(d))),
+            None => ("", String::new()),
+        };
+        let _ = writeln!(
+            h,
+            "<tr{class}><td><code>{}</code></td><td><code>{}</code></td><td class=\"default\">{default}</td></tr>",
+            escape(&p.path),
+            escape(&p.value)
+        );
     }
     h.push_str("</table></div>\n");
 }

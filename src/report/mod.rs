@@ -109,6 +109,8 @@ pub struct LastRun {
     pub finished_unix: u64,
     /// Whether that run is the one of the current key (else of an earlier key).
     pub current: bool,
+    /// Whether it failed.
+    pub failed: bool,
 }
 
 /// One resolved parameter.
@@ -116,7 +118,9 @@ pub struct Param {
     /// Dotted inside `with`.
     pub path: String,
     pub value: String,
-    /// The kind's default, when it differs (`Some("(unset)")` for a parameter without one).
+    /// The kind's default, when the kind has one for this path and it differs. (A parameter
+    /// inside a variant other than the default's, such as `quality.grasp.friction` when the
+    /// default quality is another kind, has none: only the variant's tag counts as changed.)
     pub default: Option<String>,
 }
 
@@ -193,16 +197,22 @@ pub fn report(
     Ok(exit::OK)
 }
 
+/// Writes `bytes` to a temporary file beside `path` (with the permissions a new file gets),
+/// then renames it over `path`, so that a reader never sees half a report.
 fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let mut tmp = tempfile::NamedTempFile::new_in(dir)?;
-    tmp.write_all(bytes)?;
-    tmp.as_file().sync_all()?;
-    tmp.persist(path).map_err(|e| e.error)?;
-    Ok(())
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
+    let written = std::fs::File::create(&tmp).and_then(|mut f| {
+        f.write_all(bytes)?;
+        f.sync_all()
+    });
+    match written.and_then(|()| std::fs::rename(&tmp, path)) {
+        Ok(()) => Ok(()),
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
 }
 
 /// Gathers the report of `plan` against `cache` (`None`: there is no cache yet).
@@ -255,9 +265,9 @@ fn stage_report(
 ) -> Result<StageReport> {
     let stage = &plan.stages[i];
     let mut why = reasons(plan, i, state, cache)?;
-    let failed = match (cache, &state.key) {
-        (Some(c), Some(key)) if !state.fresh => failure::of_key(c, plan, i, key)?.is_some(),
-        _ => false,
+    let failure = match (cache, &state.key) {
+        (Some(c), Some(key)) if !state.fresh => failure::of_key(c, plan, i, key)?,
+        _ => None,
     };
     if let (Some(c), Some(key), false) = (cache, &state.key, state.fresh) {
         if c.entry_is_damaged(key)? {
@@ -270,7 +280,7 @@ fn stage_report(
     let never = state.reasons.len() == 1 && state.reasons[0] == engine::Reason::NeverRun;
     let shown = if state.fresh {
         State::Fresh
-    } else if failed {
+    } else if failure.is_some() {
         State::Failed
     } else if never {
         State::NeverRun
@@ -301,7 +311,15 @@ fn stage_report(
         state: shown,
         reasons: why,
         key: state.key,
-        last_run: last_run(plan, i, state, cache)?,
+        last_run: match failure {
+            Some(f) => Some(LastRun {
+                seconds: f.seconds,
+                finished_unix: f.finished_unix,
+                current: true,
+                failed: true,
+            }),
+            None => last_run(plan, i, state, cache)?,
+        },
         params: params(&stage.params, &stage.kind.defaults()),
         inputs,
         outputs: outputs(plan, i, state, cache),
@@ -322,6 +340,7 @@ fn last_run(
                 seconds: e.seconds,
                 finished_unix: e.finished_unix,
                 current: true,
+                failed: false,
             }));
         }
     }
@@ -330,6 +349,7 @@ fn last_run(
         seconds: e.seconds,
         finished_unix: e.finished_unix,
         current: Some(last) == state.key,
+        failed: false,
     }))
 }
 
@@ -341,11 +361,7 @@ fn params(resolved: &Value, defaults: &Value) -> Vec<Param> {
     flatten("", defaults, &mut flat_defaults);
     flat.into_iter()
         .map(|(path, value)| {
-            let default = match flat_defaults.get(&path) {
-                Some(d) if d == &value => None,
-                Some(d) => Some(show(d)),
-                None => Some("(unset)".to_string()),
-            };
+            let default = flat_defaults.get(&path).filter(|d| **d != value).map(show);
             Param { path, value: show(&value), default }
         })
         .collect()
@@ -366,10 +382,37 @@ fn flatten(prefix: &str, value: &Value, out: &mut BTreeMap<String, Value>) {
     }
 }
 
+/// A parameter value as written in a pipeline file: strings bare, and numbers that are `f32`
+/// parameters widened to JSON's `f64` (0.4000000059604645) in their short `f32` form (0.4).
 fn show(v: &Value) -> String {
     match v {
         Value::String(s) => s.clone(),
+        Value::Number(_) => number(v),
+        Value::Array(items) => {
+            format!("[{}]", items.iter().map(show_nested).collect::<Vec<_>>().join(", "))
+        }
         v => v.to_string(),
+    }
+}
+
+fn show_nested(v: &Value) -> String {
+    match v {
+        Value::String(_) => v.to_string(),
+        v => show(v),
+    }
+}
+
+fn number(v: &Value) -> String {
+    match v.as_f64() {
+        Some(x) if v.is_f64() && x.is_finite() && f64::from(x as f32) == x => {
+            let short = format!("{}", x as f32);
+            if short.len() < format!("{x}").len() {
+                short
+            } else {
+                v.to_string()
+            }
+        }
+        _ => v.to_string(),
     }
 }
 
@@ -439,15 +482,71 @@ fn content(cache: &Cache, digest: &Digest, ty: &ArtifactType, stage: &str) -> Co
 }
 
 /// The moving-average window the report draws a log of `rows` iterations with: none for short
-/// logs, about a fiftieth of the log otherwise.
+/// logs, about a thirtieth of the log otherwise.
 fn curves_window(rows: usize) -> usize {
-    if rows < 100 {
+    if rows < 60 {
         0
     } else {
-        (rows / 50).max(2)
+        rows / 30
     }
 }
 
 fn error_text(e: &(dyn std::error::Error + 'static)) -> String {
     engine::exec::error_chain(e).join(": ")
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    use super::*;
+
+    #[test]
+    fn parameters_are_flattened_and_compared_with_the_defaults() {
+        let resolved = json!({
+            "iterations": 100,
+            "lr": 0.0010000000474974513,
+            "widths": [0.4000000059604645, 2.5],
+            "quality": { "kind": "grasp", "grasp": { "friction": 0.5 } },
+            "name": "x",
+        });
+        let defaults = json!({
+            "iterations": 500,
+            "lr": 0.0010000000474974513,
+            "widths": [0.4000000059604645, 2.5],
+            "quality": { "kind": "occupancy" },
+            "name": "x",
+        });
+        let got: Vec<(String, String, Option<String>)> = params(&resolved, &defaults)
+            .into_iter()
+            .map(|p| (p.path, p.value, p.default))
+            .collect();
+        let row = |p: &str, v: &str, d: Option<&str>| {
+            (p.to_string(), v.to_string(), d.map(str::to_string))
+        };
+        assert_eq!(
+            got,
+            [
+                row("iterations", "100", Some("500")),
+                row("lr", "0.001", None),
+                row("name", "x", None),
+                // Inside a variant the default does not have: not counted as changed.
+                row("quality.grasp.friction", "0.5", None),
+                row("quality.kind", "grasp", Some("occupancy")),
+                row("widths", "[0.4, 2.5]", None),
+            ]
+        );
+        // A true f64 keeps its digits.
+        assert_eq!(show(&json!(0.1)), "0.1");
+        assert_eq!(show(&json!(1e-5)), "0.00001");
+        assert_eq!(show(&json!(["a", 1])), "[\"a\", 1]");
+    }
+
+    #[test]
+    fn long_logs_are_drawn_with_a_moving_average() {
+        assert_eq!(curves_window(2), 0);
+        assert_eq!(curves_window(59), 0);
+        assert_eq!(curves_window(100), 3);
+        assert_eq!(curves_window(600), 20);
+    }
 }

@@ -110,14 +110,53 @@ fn cell(formatter: Option<&ArrayFormatter<'_>>, array: &ArrayRef, row: usize) ->
     if let Some(len) = binary_len(array, row) {
         return format!("<{len} bytes>");
     }
+    if let Some(text) = list_cell(array, row) {
+        return cut(text);
+    }
     let Some(f) = formatter else { return "?".to_string() };
-    let text = f.value(row).to_string();
+    cut(f.value(row).to_string())
+}
+
+fn cut(text: String) -> String {
     if text.chars().count() > CELL_CHARS {
         let cut: String = text.chars().take(CELL_CHARS - 1).collect();
         format!("{cut}…")
     } else {
         text
     }
+}
+
+/// A list value by its first elements and its length, without formatting the whole list (a
+/// mesh's vertex list has thousands of points).
+fn list_cell(array: &ArrayRef, row: usize) -> Option<String> {
+    use arrow::array::{FixedSizeListArray, LargeListArray, ListArray};
+    let any = array.as_any();
+    let items: ArrayRef = if let Some(a) = any.downcast_ref::<ListArray>() {
+        a.value(row)
+    } else if let Some(a) = any.downcast_ref::<LargeListArray>() {
+        a.value(row)
+    } else if let Some(a) = any.downcast_ref::<FixedSizeListArray>() {
+        a.value(row)
+    } else {
+        return None;
+    };
+    const SHOWN: usize = 4;
+    let head = items.slice(0, items.len().min(SHOWN));
+    let options = FormatOptions::default().with_null("null");
+    let parts: Vec<String> = match ArrayFormatter::try_new(&head, &options) {
+        Ok(f) => (0..head.len())
+            .map(|i| {
+                if head.is_null(i) {
+                    "null".to_string()
+                } else {
+                    list_cell(&head, i).unwrap_or_else(|| f.value(i).to_string())
+                }
+            })
+            .collect(),
+        Err(_) => vec!["?".to_string()],
+    };
+    let more = if items.len() > SHOWN { ", …" } else { "" };
+    Some(format!("[{}{more}] ({} items)", parts.join(", "), items.len()))
 }
 
 fn binary_len(array: &ArrayRef, row: usize) -> Option<usize> {
@@ -327,8 +366,9 @@ mod tests {
     fn the_head_shows_the_first_rows_with_binary_values_by_length() {
         let s = TableSummary::of(&batch(), 3);
         assert_eq!(s.head.len(), 3);
-        assert_eq!(s.head[0], ["1", "1.0", "true", "cup", "<3 bytes>", "[1, 2, 3]"]);
+        assert_eq!(s.head[0], ["1", "1.0", "true", "cup", "<3 bytes>", "[1, 2, 3] (3 items)"]);
         assert_eq!(s.head[1][5], "null");
+        assert_eq!(s.head[2][5], "[] (0 items)");
         assert_eq!(s.head[2][1], "null");
         assert_eq!(TableSummary::of(&batch(), 100).head.len(), 4);
         // A long value is cut.
@@ -340,6 +380,14 @@ mod tests {
         let cell = &TableSummary::of(&long, 1).head[0][0];
         assert_eq!(cell.chars().count(), CELL_CHARS);
         assert!(cell.ends_with('…'));
+        // A long list shows its first elements and its length.
+        let list = ListArray::from_iter_primitive::<Int32Type, _, _>(vec![Some(
+            (0..1000).map(Some).collect::<Vec<_>>(),
+        )]);
+        let field = Field::new("l", list.data_type().clone(), true);
+        let t =
+            RecordBatch::try_new(Arc::new(Schema::new(vec![field])), vec![Arc::new(list)]).unwrap();
+        assert_eq!(TableSummary::of(&t, 1).head[0][0], "[0, 1, 2, 3, …] (1000 items)");
     }
 
     #[test]

@@ -92,7 +92,10 @@ pub fn structure(html: &str) -> Checked {
     // The graph links every stage's section and shows its state.
     let graph = doc
         .descendants()
-        .find(|n| n.has_tag_name("svg") && n.attribute("class") == Some("dag"))
+        .find(|n| {
+            n.has_tag_name("svg")
+                && n.attribute("class").is_some_and(|c| c.split(' ').any(|c| c == "dag"))
+        })
         .expect("the graph");
     for (name, state) in &states {
         let href = format!("#{}", ids[name]);
@@ -218,6 +221,7 @@ fn a_failed_stage_is_shown_failed_with_its_error_and_its_dependents_never_run() 
     assert_eq!(r.states["bad"], "failed");
     let bad = &r.texts["bad"];
     assert!(bad.contains("its last run failed: the fail stage gave up: disk on fire"), "{bad}");
+    assert!(bad.contains("failed after "), "{bad}");
     assert_eq!(r.states["after"], "never");
     // `status` says the same.
     let status = p.run(&["status", "f.yaml"]).ok();
