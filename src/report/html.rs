@@ -163,7 +163,7 @@ fn header(h: &mut String, report: &Report) {
         .sum();
     let _ = writeln!(
         h,
-        "<p class=\"meta\"><code>{}</code> · {} stages {} · the current results took {} to compute</p>",
+        "<p class=\"meta\"><code>{}</code> · {} stages {} · the current results took {} of stage wall time</p>",
         escape(&report.origin),
         report.stages.len(),
         counts.join(" "),

@@ -110,11 +110,46 @@ fn cell(formatter: Option<&ArrayFormatter<'_>>, array: &ArrayRef, row: usize) ->
     if let Some(len) = binary_len(array, row) {
         return format!("<{len} bytes>");
     }
-    if let Some(text) = list_cell(array, row) {
+    if let Some(text) = list_cell(array, row, true) {
         return cut(text);
+    }
+    if let Some(v) = float_at(array, row) {
+        return float_cell(v);
     }
     let Some(f) = formatter else { return "?".to_string() };
     cut(f.value(row).to_string())
+}
+
+fn float_at(array: &ArrayRef, row: usize) -> Option<f64> {
+    use arrow::array::Float32Array;
+    let any = array.as_any();
+    if let Some(a) = any.downcast_ref::<Float64Array>() {
+        return Some(a.value(row));
+    }
+    any.downcast_ref::<Float32Array>().map(|a| f64::from(a.value(row)))
+}
+
+/// A float with at most six significant digits, in scientific notation when very small or
+/// large.
+pub fn float_cell(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let magnitude = v.abs().log10().floor();
+    let trim = |s: String| -> String {
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s
+        }
+    };
+    if !(-4.0..6.0).contains(&magnitude) {
+        let s = format!("{v:.5e}");
+        let (mantissa, exponent) = s.split_once('e').unwrap_or((&s, "0"));
+        return format!("{}e{exponent}", trim(mantissa.to_string()));
+    }
+    let decimals = (5.0 - magnitude).max(0.0) as usize;
+    trim(format!("{v:.decimals$}"))
 }
 
 fn cut(text: String) -> String {
@@ -128,7 +163,7 @@ fn cut(text: String) -> String {
 
 /// A list value by its first elements and its length, without formatting the whole list (a
 /// mesh's vertex list has thousands of points).
-fn list_cell(array: &ArrayRef, row: usize) -> Option<String> {
+fn list_cell(array: &ArrayRef, row: usize, top: bool) -> Option<String> {
     use arrow::array::{FixedSizeListArray, LargeListArray, ListArray};
     let any = array.as_any();
     let items: ArrayRef = if let Some(a) = any.downcast_ref::<ListArray>() {
@@ -148,15 +183,22 @@ fn list_cell(array: &ArrayRef, row: usize) -> Option<String> {
             .map(|i| {
                 if head.is_null(i) {
                     "null".to_string()
+                } else if let Some(inner) = list_cell(&head, i, false) {
+                    inner
+                } else if let Some(v) = float_at(&head, i) {
+                    float_cell(v)
                 } else {
-                    list_cell(&head, i).unwrap_or_else(|| f.value(i).to_string())
+                    f.value(i).to_string()
                 }
             })
             .collect(),
         Err(_) => vec!["?".to_string()],
     };
-    let more = if items.len() > SHOWN { ", …" } else { "" };
-    Some(format!("[{}{more}] ({} items)", parts.join(", "), items.len()))
+    if items.len() <= SHOWN {
+        return Some(format!("[{}]", parts.join(", ")));
+    }
+    let count = if top { format!(" ({} items)", items.len()) } else { String::new() };
+    Some(format!("[{}, …]{count}", parts.join(", ")))
 }
 
 fn binary_len(array: &ArrayRef, row: usize) -> Option<usize> {
@@ -366,9 +408,9 @@ mod tests {
     fn the_head_shows_the_first_rows_with_binary_values_by_length() {
         let s = TableSummary::of(&batch(), 3);
         assert_eq!(s.head.len(), 3);
-        assert_eq!(s.head[0], ["1", "1.0", "true", "cup", "<3 bytes>", "[1, 2, 3] (3 items)"]);
+        assert_eq!(s.head[0], ["1", "1", "true", "cup", "<3 bytes>", "[1, 2, 3]"]);
         assert_eq!(s.head[1][5], "null");
-        assert_eq!(s.head[2][5], "[] (0 items)");
+        assert_eq!(s.head[2][5], "[]");
         assert_eq!(s.head[2][1], "null");
         assert_eq!(TableSummary::of(&batch(), 100).head.len(), 4);
         // A long value is cut.
@@ -388,6 +430,22 @@ mod tests {
         let t =
             RecordBatch::try_new(Arc::new(Schema::new(vec![field])), vec![Arc::new(list)]).unwrap();
         assert_eq!(TableSummary::of(&t, 1).head[0][0], "[0, 1, 2, 3, …] (1000 items)");
+    }
+
+    #[test]
+    fn floats_show_six_significant_digits() {
+        for (v, text) in [
+            (0.00012391501576064823, "0.000123915"),
+            (0.0043095357931325524, "0.00430954"),
+            (7.680596368329073e-6, "7.6806e-6"),
+            (29.298239, "29.2982"),
+            (1000.0, "1000"),
+            (-0.5, "-0.5"),
+            (1234567.0, "1.23457e6"),
+            (0.0, "0"),
+        ] {
+            assert_eq!(float_cell(v), text, "{v}");
+        }
     }
 
     #[test]

@@ -71,7 +71,8 @@ pub fn format_value(v: f64) -> String {
 pub fn format_tick(v: f64, span: f64) -> String {
     let step = span / 10.0;
     let decimals = (-step.log10().floor()).max(0.0) as usize;
-    if v == 0.0 {
+    // A tick at zero computed as lo + k·step may come out as ±1e-20: still zero.
+    if v == 0.0 || v.abs() < step.abs() * 1e-9 {
         return "0".to_string();
     }
     if decimals > 5 {

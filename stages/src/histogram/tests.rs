@@ -263,4 +263,6 @@ fn numbers_are_formatted_for_people() {
     assert_eq!(format_tick(20.0, 140.0), "20");
     assert_eq!(format_tick(0.5, 3.0), "0.5");
     assert_eq!(format_tick(2e-7, 1e-6), "2e-7");
+    // A zero tick that the axis arithmetic left at ±1e-20.
+    assert_eq!(format_tick(-1.3e-20, 0.0003), "0");
 }

@@ -42,6 +42,13 @@ struct Panel {
     bands: Vec<Band>,
 }
 
+/// Legend entries' positions (x, row), the note's row and the number of rows.
+struct HeaderLayout {
+    entries: Vec<(i32, usize)>,
+    note_row: usize,
+    rows: usize,
+}
+
 /// Everything the figure shows, independent of the backend.
 pub struct Figure {
     title: String,
@@ -191,7 +198,34 @@ impl Figure {
 
     fn header_height(&self) -> u32 {
         let title = if self.title.is_empty() { 0.0 } else { 36.0 };
-        ((title + 34.0) * self.scale()).round() as u32
+        let rows = self.header_layout().rows as f64;
+        ((title + 10.0 + 24.0 * rows) * self.scale()).round() as u32
+    }
+
+    /// Where the legend entries and the note go: rows of entries as wide as the figure allows,
+    /// the note at the right end of the last row when it fits there, else on a row of its own.
+    fn header_layout(&self) -> HeaderLayout {
+        crate::fonts::register();
+        let scale = self.scale();
+        let px = |v: f64| (v * scale).round().max(1.0) as i32;
+        let font = FontDesc::new(FontFamily::SansSerif, f64::from(px(14.0)), FontStyle::Normal);
+        let text_width =
+            |t: &str| font.box_size(t).map_or(t.len() as i32 * px(8.0), |(w, _)| w as i32);
+        let (left, right) = (px(84.0), self.width as i32 - px(24.0));
+        let (mut x, mut row) = (left, 0usize);
+        let mut entries = Vec::with_capacity(self.legend.len());
+        for (label, _) in &self.legend {
+            let w = px(26.0) + px(6.0) + text_width(label);
+            if x > left && x + w > right {
+                row += 1;
+                x = left;
+            }
+            entries.push((x, row));
+            x += w + px(22.0);
+        }
+        let note_row =
+            if self.note.is_empty() || x + text_width(&self.note) <= right { row } else { row + 1 };
+        HeaderLayout { entries, note_row, rows: note_row + 1 }
     }
 
     fn draw<DB: DrawingBackend>(
@@ -277,23 +311,26 @@ impl Figure {
             y += px(36.0) as i32;
         }
         let font = TextStyle::from(("sans-serif", px(14.0)).into_font());
-        let mut x = px(84.0) as i32;
+        let layout = self.header_layout();
+        let row_y = |row: usize| y + row as i32 * px(24.0) as i32;
         let swatch = px(26.0) as i32;
-        for (label, color) in &self.legend {
-            let mid = y + px(8.0) as i32;
+        for ((label, color), &(x, row)) in self.legend.iter().zip(&layout.entries) {
+            let top = row_y(row);
+            let mid = top + px(8.0) as i32;
             area.draw(&PathElement::new(
                 vec![(x, mid), (x + swatch, mid)],
                 color.stroke_width(px(3.0) as u32),
             ))?;
-            x += swatch + px(6.0) as i32;
-            area.draw(&Text::new(label.as_str(), (x, y), font.clone()))?;
-            let (w, _) = area.estimate_text_size(label, &font)?;
-            x += w as i32 + px(22.0) as i32;
+            area.draw(&Text::new(
+                label.as_str(),
+                (x + swatch + px(6.0) as i32, top),
+                font.clone(),
+            ))?;
         }
         if !self.note.is_empty() {
             let style = font.color(&RGBColor(90, 90, 90)).pos(Pos::new(HPos::Right, VPos::Top));
             let right = self.width as i32 - px(24.0) as i32;
-            area.draw(&Text::new(self.note.as_str(), (right, y), style))?;
+            area.draw(&Text::new(self.note.as_str(), (right, row_y(layout.note_row)), style))?;
         }
         Ok(())
     }

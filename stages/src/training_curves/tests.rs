@@ -260,6 +260,22 @@ fn order_puts_logs_first_and_the_same_input_gives_the_same_bytes() {
 }
 
 #[test]
+fn a_legend_too_wide_for_one_row_wraps() {
+    let logs: Vec<(String, RecordBatch)> =
+        (0..8).map(|i| (format!("a_rather_long_log_name_{i}"), plain_log(10))).collect();
+    let logs: Vec<(&str, RecordBatch)> =
+        logs.iter().map(|(n, t)| (n.as_str(), t.clone())).collect();
+    let params = TrainingCurvesParams { moving_average: 3, ..Default::default() };
+    let wide = figure(&logs, &params);
+    let one = figure(&logs[..1], &params);
+    // The same four panels, under a taller header.
+    assert_eq!((wide.panels(), one.panels()), (4, 4));
+    assert!(wide.size().1 >= one.size().1 + 2 * 24, "{:?} vs {:?}", wide.size(), one.size());
+    let (w, h, _) = decode(&wide.png().unwrap());
+    assert_eq!((w, h), wide.size());
+}
+
+#[test]
 fn one_row_and_constant_values_still_draw() {
     let out = run(&TrainingCurvesParams::default(), &[("one", plain_log(1))]);
     let (w, _, _) = decode(file(&out, "figure"));
