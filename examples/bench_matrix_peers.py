@@ -35,7 +35,7 @@ def dvc(bin_dir, a, b, repeats):
             f.write(
                 "stages:\n  c:\n    matrix:\n      a: [%s]\n      b: [%s]\n"
                 "    cmd: for i in 1 2 3 4 5 6 7 8 9 10; do echo ${item.a}; done > c_${item.a}_${item.b}.txt\n"
-                "    outs: [c_${item.a}_${item.b}.txt]\n"
+                "    outs:\n      - c_${item.a}_${item.b}.txt\n"
                 % (", ".join(map(str, range(a))), ", ".join(map(str, range(b))))
             )
         first = timed([exe, "repro", "-q"], d)

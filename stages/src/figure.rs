@@ -1,6 +1,6 @@
 //! What every figure shares: a [`Drawing`] is drawn once for PNG (plotters' bitmap backend,
 //! encoded with fixed settings, so the same pixels always give the same bytes) and once for SVG
-//! from the same code; and number formatting for legends and ticks.
+//! from the same code; the series palette; and number formatting for legends and ticks.
 
 use engine::StageError;
 use plotters::coord::Shift;
@@ -41,7 +41,27 @@ pub trait Drawing {
     }
 }
 
-fn drawing_failed<E: std::error::Error + Send + Sync>(
+/// Series colors, in order (matplotlib's "tab10"); they repeat after ten series.
+pub const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+/// The color of the `i`-th series.
+pub fn series_color(i: usize) -> RGBColor {
+    PALETTE[i % PALETTE.len()]
+}
+
+/// The stage error for a failed drawing on the `what` ("PNG", "SVG") backend.
+pub fn drawing_failed<E: std::error::Error + Send + Sync>(
     what: &str,
     error: DrawingAreaErrorKind<E>,
 ) -> StageError {
@@ -85,7 +105,8 @@ pub fn format_value(v: f64) -> String {
 pub fn format_tick(v: f64, span: f64) -> String {
     let step = span / 10.0;
     let decimals = (-step.log10().floor()).max(0.0) as usize;
-    if v == 0.0 {
+    // A tick at zero computed as lo + k·step may come out as ±1e-20: still zero.
+    if v == 0.0 || v.abs() < step.abs() * 1e-9 {
         return "0".to_string();
     }
     if decimals > 5 {

@@ -16,6 +16,7 @@ pub mod histogram;
 mod series;
 pub mod summary;
 pub mod training;
+pub mod training_curves;
 pub mod video;
 
 use engine::Registry;
@@ -36,6 +37,7 @@ pub fn registry() -> Registry {
     r.register::<gan::sample::Sample>();
     r.register::<gan::train_gan::TrainGan>();
     r.register::<summary::Summary>();
+    r.register::<training_curves::TrainingCurves>();
     r.register::<geometry::thin_objects::ThinObjects>();
     r.register::<geometry::voxelize::Voxelize>();
     r.register::<video::push_sim::PushSim>();

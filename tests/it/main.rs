@@ -9,5 +9,6 @@ mod matrix;
 mod parallel;
 mod parquet;
 mod pipelines;
+mod report;
 mod resume;
 mod support;
