@@ -710,14 +710,23 @@ pub fn write_output(bytes: &[u8], ty: &crate::ArtifactType, path: &Path) -> Resu
     write_atomic(path, &data).map_err(|e| e.to_string())
 }
 
-/// Write to a temporary file beside `path`, flush, rename.
+/// Write to a temporary file beside `path`, flush, rename. The file gets the permissions any
+/// new file gets (0666 less the umask), not the owner-only ones of a temporary file: results
+/// are meant to be read by others.
 pub fn write_atomic(path: &Path, data: &[u8]) -> std::io::Result<()> {
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => std::path::PathBuf::from("."),
     };
     std::fs::create_dir_all(&dir)?;
-    let mut tmp = tempfile::Builder::new().prefix(".pipeline-").tempfile_in(&dir)?;
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(".pipeline-");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    let mut tmp = builder.tempfile_in(&dir)?;
     tmp.write_all(data)?;
     tmp.as_file().sync_all()?;
     tmp.persist(path).map_err(|e| e.error)?;

@@ -16,7 +16,6 @@ mod html;
 mod table;
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context as _, Result};
@@ -179,7 +178,7 @@ pub fn report(
     let cache = existing_cache(cache_args)?;
     let report = gather(&plan, cache.as_ref(), &cache_dir(cache_args).display().to_string())?;
     let text = html::render(&report);
-    write_atomically(output, text.as_bytes())
+    engine::exec::write_atomic(output, text.as_bytes())
         .with_context(|| format!("cannot write `{}`", output.display()))?;
     let counts = [State::Fresh, State::Stale, State::NeverRun, State::Failed]
         .map(|s| (s, report.stages.iter().filter(|r| r.state == s).count()))
@@ -195,24 +194,6 @@ pub fn report(
         counts.join(", ")
     );
     Ok(exit::OK)
-}
-
-/// Writes `bytes` to a temporary file beside `path` (with the permissions a new file gets),
-/// then renames it over `path`, so that a reader never sees half a report.
-fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.{}.tmp", std::process::id()));
-    let written = std::fs::File::create(&tmp).and_then(|mut f| {
-        f.write_all(bytes)?;
-        f.sync_all()
-    });
-    match written.and_then(|()| std::fs::rename(&tmp, path)) {
-        Ok(()) => Ok(()),
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            Err(e)
-        }
-    }
 }
 
 /// Gathers the report of `plan` against `cache` (`None`: there is no cache yet).

@@ -23,6 +23,14 @@ fn outputs_are_written_after_a_run() {
     p.run(&["run", "p.yaml", "--json"]).ok();
     assert_eq!(read_parquet_values(&p.join("results/sums.parquet")), vec![11.0, 11.0, 11.0]);
     assert_eq!(std::fs::read_to_string(p.join("results/sums.txt")).unwrap(), "sums\n11\n11\n11");
+    // Outputs get the permissions of any new file (umask applied), not a temporary file's 0600.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = |path: &std::path::Path| std::fs::metadata(path).unwrap().permissions().mode();
+        std::fs::write(p.join("results/plain.txt"), "x").unwrap();
+        assert_eq!(mode(&p.join("results/sums.parquet")), mode(&p.join("results/plain.txt")));
+    }
     // Removed outputs come back on a cached run.
     std::fs::remove_file(p.join("results/sums.txt")).unwrap();
     let r = p.run(&["run", "p.yaml", "--json"]).ok();
