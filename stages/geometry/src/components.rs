@@ -1,5 +1,6 @@
 //! Connected components: of a mesh by shared vertices (trimesh's `body_count` on the vertices
-//! that faces reference), and of an occupancy grid with 6-, 18- or 26-connectivity (cheap extra
+//! that faces reference), split into solid pieces and voids by the sign of each component's
+//! enclosed volume, and of an occupancy grid with 6-, 18- or 26-connectivity (cheap extra
 //! columns for the `components` stage).
 
 use crate::{Grid, Mesh};
@@ -33,6 +34,48 @@ pub fn mesh_components(mesh: &Mesh) -> usize {
         uf.union(f[1] as usize, f[2] as usize);
     }
     (0..n).filter(|&i| used[i] && uf.find(i) == i).count()
+}
+
+/// The mesh's components split by the sign of the volume each encloses: `(solids, voids)`.
+///
+/// A closed surface wound outward (counter-clockwise seen from outside, as marching cubes
+/// winds the boundary of the occupied region) encloses a positive volume by the divergence
+/// theorem, V = Σ_faces v₀ · (v₁ × v₂) / 6; the inner surface of an enclosed void bounds the
+/// same region from the solid side, so it is wound inward and its volume is negative. Each
+/// closed surface separates one solid piece from one empty region, so `solids + voids` is
+/// [`mesh_components`]. A component enclosing no volume (a degenerate or open sheet) counts as
+/// solid. Volumes are summed in f64 about the mesh's bounding-box center.
+pub fn solids_and_voids(mesh: &Mesh) -> (usize, usize) {
+    let n = mesh.vertices.len();
+    let valid = |f: &[u32; 3]| f.iter().all(|&i| (i as usize) < n);
+    let mut uf = UnionFind::new(n);
+    for f in mesh.faces.iter().filter(|f| valid(f)) {
+        uf.union(f[0] as usize, f[1] as usize);
+        uf.union(f[1] as usize, f[2] as usize);
+    }
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for v in &mesh.vertices {
+        for k in 0..3 {
+            lo[k] = lo[k].min(v[k] as f64);
+            hi[k] = hi[k].max(v[k] as f64);
+        }
+    }
+    let center: [f64; 3] =
+        std::array::from_fn(|k| if lo[k] <= hi[k] { (lo[k] + hi[k]) / 2.0 } else { 0.0 });
+    let at = |i: u32| -> [f64; 3] {
+        let v = mesh.vertices[i as usize];
+        std::array::from_fn(|k| v[k] as f64 - center[k])
+    };
+    let mut volume = std::collections::HashMap::<usize, f64>::new();
+    for f in mesh.faces.iter().filter(|f| valid(f)) {
+        let (a, b, c) = (at(f[0]), at(f[1]), at(f[2]));
+        let cross =
+            [b[1] * c[2] - b[2] * c[1], b[2] * c[0] - b[0] * c[2], b[0] * c[1] - b[1] * c[0]];
+        let v = (a[0] * cross[0] + a[1] * cross[1] + a[2] * cross[2]) / 6.0;
+        *volume.entry(uf.find(f[0] as usize)).or_insert(0.0) += v;
+    }
+    let voids = volume.values().filter(|&&v| v < 0.0).count();
+    (volume.len() - voids, voids)
 }
 
 /// The number of connected components of the occupied voxels of `grid`.
@@ -204,6 +247,71 @@ mod tests {
             }
         }
         count
+    }
+
+    /// An axis-aligned box of voxels `lo..hi` (exclusive) set to `value` in `g`.
+    fn fill(g: &mut Grid<f32>, lo: usize, hi: usize, value: f32) {
+        for z in lo..hi {
+            for y in lo..hi {
+                for x in lo..hi {
+                    g.set(x, y, z, value);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn solids_and_voids_follow_the_winding_of_marching_cubes() {
+        use crate::marching_cubes::marching_cubes;
+        let split = |g: &Grid<f32>| {
+            let mesh = marching_cubes(g, 0.5, 1);
+            let (s, v) = solids_and_voids(&mesh);
+            assert_eq!(s + v, mesh_components(&mesh));
+            (s, v)
+        };
+        // A solid cube; a hollow one (one void); a cube in a hollow cube (two solids, one void);
+        // two hollow cubes side by side (two of each).
+        let mut g = Grid::new(14);
+        fill(&mut g, 2, 9, 1.0);
+        assert_eq!(split(&g), (1, 0));
+        fill(&mut g, 4, 7, 0.0);
+        assert_eq!(split(&g), (1, 1));
+        let mut nested = Grid::new(16);
+        fill(&mut nested, 1, 15, 1.0);
+        fill(&mut nested, 3, 13, 0.0);
+        fill(&mut nested, 6, 10, 1.0);
+        assert_eq!(split(&nested), (2, 1));
+        let mut two = Grid::new(20);
+        for o in [0, 9] {
+            for z in 2..9 {
+                for y in 2..9 {
+                    for x in 2 + o..9 + o {
+                        let inner = (4..7).contains(&z)
+                            && (4..7).contains(&y)
+                            && (4 + o..7 + o).contains(&x);
+                        two.set(x, y, z, if inner { 0.0 } else { 1.0 });
+                    }
+                }
+            }
+        }
+        assert_eq!(split(&two), (2, 2));
+        assert_eq!(solids_and_voids(&Mesh::default()), (0, 0));
+    }
+
+    #[test]
+    fn a_unit_cube_wound_outward_is_a_solid_and_inward_a_void() {
+        let vertices: Vec<[f32; 3]> = (0..8)
+            .map(|k| [(k & 1) as f32, ((k >> 1) & 1) as f32, ((k >> 2) & 1) as f32])
+            .collect();
+        // Outward quads on corners 0..8 (bit 0 = x, bit 1 = y, bit 2 = z), as triangles.
+        let quads =
+            [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+        let faces: Vec<[u32; 3]> =
+            quads.iter().flat_map(|[a, b, c, d]| [[*a, *b, *c], [*a, *c, *d]]).collect();
+        let outward = Mesh { vertices: vertices.clone(), faces: faces.clone() };
+        assert_eq!(solids_and_voids(&outward), (1, 0));
+        let inward = Mesh { vertices, faces: faces.iter().map(|f| [f[0], f[2], f[1]]).collect() };
+        assert_eq!(solids_and_voids(&inward), (0, 1));
     }
 
     #[test]

@@ -6,15 +6,21 @@
 //! - `occupancy`: the fraction of voxels whose density exceeds `threshold` (cheap; for tests and
 //!   quick pipelines).
 //! - `components`: the number of connected pieces of the remeshed surface (`remesh` then
-//!   `components`, the same code as those stage kinds).
+//!   `components`, the same code as those stage kinds); `count: solids` or `count: voids` counts
+//!   only the pieces whose surface encloses a positive volume (solid pieces) or a negative one
+//!   (the inner surfaces of enclosed voids), as the `components` stage's `solids` and `voids`
+//!   columns do.
 //! - `grasp`: the mean robust grasp quality of the remeshed surface (`remesh` then
 //!   `grasp_quality`), with the stage seed and the object id keying its grasp sampling.
 //!
 //! The `remesh` and `grasp` sub-blocks take the parameters of the `remesh` and `grasp_quality`
 //! kinds, with the same defaults: `{ kind: grasp, remesh: { smoothing_iterations: 3 }, grasp:
-//! { grasps: 100 } }`.
+//! { grasps: 10 } }`. The finetune's `grasp.grasps` is its own: it can score each generated
+//! object with more grasps than the evaluation's `grasp_quality` stage uses, which lowers the
+//! quality's sampling noise (its spread over the grasp sampling falls about as 1/√grasps) at a
+//! proportional cost.
 
-use geometry::components::mesh_components;
+use geometry::components::{mesh_components, solids_and_voids};
 use geometry::remesh::remesh;
 use geometry::Grid;
 use grasp::{evaluate_object, GraspParams};
@@ -38,6 +44,10 @@ pub enum Quality {
         /// The parameters of `remesh`.
         #[serde(default)]
         remesh: RemeshStageParams,
+        /// `all` pieces, only `solids` (surfaces enclosing a positive volume) or only `voids`
+        /// (inner surfaces of enclosed voids, wound inward).
+        #[serde(default)]
+        count: ComponentCount,
     },
     /// The mean robust grasp quality of the remeshed surface.
     Grasp {
@@ -48,6 +58,19 @@ pub enum Quality {
         #[serde(default)]
         grasp: GraspParams,
     },
+}
+
+/// Which components the `components` quality counts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ComponentCount {
+    /// Every connected piece of the surface (trimesh's `body_count`).
+    #[default]
+    All,
+    /// Pieces whose surface encloses a positive volume.
+    Solids,
+    /// Inner surfaces of enclosed voids.
+    Voids,
 }
 
 fn half() -> f32 {
@@ -68,8 +91,13 @@ impl Quality {
                 let v = grid.as_slice();
                 v.iter().filter(|&&d| d > *threshold).count() as f64 / v.len().max(1) as f64
             }
-            Quality::Components { remesh: r } => {
-                mesh_components(&remesh(grid, &r.to_remesh())) as f64
+            Quality::Components { remesh: r, count } => {
+                let mesh = remesh(grid, &r.to_remesh());
+                match count {
+                    ComponentCount::All => mesh_components(&mesh) as f64,
+                    ComponentCount::Solids => solids_and_voids(&mesh).0 as f64,
+                    ComponentCount::Voids => solids_and_voids(&mesh).1 as f64,
+                }
             }
             Quality::Grasp { remesh: r, grasp } => {
                 evaluate_object(&remesh(grid, &r.to_remesh()), grasp, seed, object_id).score
@@ -127,6 +155,48 @@ mod tests {
             serde_json::from_value(serde_json::json!({ "kind": "components" })).unwrap();
         assert_eq!(q.evaluate(&two_boxes(), 0, 0), 2.0);
         assert_eq!(q.evaluate(&Grid::new(8), 0, 0), 0.0);
+        // Hollow out the first box's 2³ core: one more component, a void.
+        let mut hollow = two_boxes();
+        for z in 3..5 {
+            for y in 3..5 {
+                for x in 3..5 {
+                    hollow.set(x, y, z, 0.0);
+                }
+            }
+        }
+        let with = |count: &str| -> f64 {
+            let q: Quality =
+                serde_json::from_value(serde_json::json!({ "kind": "components", "count": count }))
+                    .unwrap();
+            q.evaluate(&hollow, 0, 0)
+        };
+        assert_eq!((with("all"), with("solids"), with("voids")), (3.0, 2.0, 1.0));
+    }
+
+    /// A grasp quality from more grasps per object varies less over the grasp sampling (the
+    /// object id keys it), which is what `grasp.grasps` in the finetune's quality buys.
+    #[test]
+    fn more_grasps_per_object_lower_the_sampling_spread() {
+        let mut g = Grid::new(12);
+        for z in 3..9 {
+            for y in 4..8 {
+                for x in 2..10 {
+                    g.set(x, y, z, 1.0);
+                }
+            }
+        }
+        let spread = |grasps: u32| -> f64 {
+            let q: Quality = serde_json::from_value(
+                serde_json::json!({ "kind": "grasp", "grasp": { "grasps": grasps } }),
+            )
+            .unwrap();
+            let v: Vec<f64> = (0..12).map(|id| q.evaluate(&g, 5, id)).collect();
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+        };
+        let (few, many) = (spread(2), spread(32));
+        assert!(few > 0.0, "the grasp sampling must vary with the object id");
+        assert!(many < 0.6 * few, "2 grasps: spread {few}; 32 grasps: {many}");
     }
 
     #[test]

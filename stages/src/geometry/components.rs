@@ -1,6 +1,9 @@
 //! The `components` stage kind: the number of connected pieces of each mesh, counted by shared
 //! vertices on the vertices faces reference (trimesh's `body_count`), as `score` (float64) and
-//! `components` (uint32). An empty mesh has 0 components.
+//! `components` (uint32), split into `solids` and `voids` (uint32) by the sign of the volume
+//! each piece's surface encloses: marching cubes winds the boundary of the occupied region
+//! outward, so a solid piece encloses a positive volume and the inner surface of an enclosed void
+//! a negative one (`solids + voids = components`). An empty mesh has 0 components.
 //!
 //! When the optional `voxels` input is connected, every mesh id must have a grid of the same id
 //! there, and the voxel components of that grid (occupancy, or density above `level`) are added
@@ -14,7 +17,7 @@ use std::sync::Arc;
 use arrow::array::{ArrayRef, UInt32Array};
 use arrow::datatypes::{DataType, Field};
 use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
-use geometry::components::{mesh_components, voxel_components, Connectivity};
+use geometry::components::{mesh_components, solids_and_voids, voxel_components, Connectivity};
 use geometry::Grid;
 use rayon::prelude::*;
 use schemars::JsonSchema;
@@ -43,9 +46,10 @@ impl Default for ComponentsParams {
 impl StageKind for Components {
     type Params = ComponentsParams;
     const KIND: &'static str = "components";
-    const VERSION: u32 = 1;
+    // 2: the `solids` and `voids` columns.
+    const VERSION: u32 = 2;
     const DOC: &'static str =
-        "connected components per mesh (by shared vertices), optionally voxel components with 6/18/26-connectivity";
+        "connected components per mesh (by shared vertices), split into solid pieces and enclosed voids; optionally voxel components with 6/18/26-connectivity";
     const INPUTS: &'static [Port] = &[
         Port::new("meshes", MESHES, "the meshes to count pieces of"),
         Port::optional("voxels", VOXELS, "grids with the same ids, for the voxel6/18/26 columns"),
@@ -53,7 +57,7 @@ impl StageKind for Components {
     const OUTPUTS: &'static [Port] = &[Port::new(
         "scores",
         SCORES,
-        "score = components (float64), components (uint32), voxel6/voxel18/voxel26 when voxels are given",
+        "score = components (float64), components, solids, voids (uint32), voxel6/voxel18/voxel26 when voxels are given",
     )];
 
     fn validate(p: &ComponentsParams) -> Result<(), ParamError> {
@@ -66,11 +70,24 @@ impl StageKind for Components {
     fn run(p: &ComponentsParams, ctx: &Context) -> Result<Outputs, StageError> {
         let input = meshes::from_table(ctx.table("meshes")?).map_err(|e| e.at_port("meshes"))?;
         let ids: Vec<u32> = input.iter().map(|(id, _)| *id).collect();
-        let counts: Vec<u32> = input.par_iter().map(|(_, m)| mesh_components(m) as u32).collect();
-        let mut details: Vec<(Field, ArrayRef)> = vec![(
-            Field::new("components", DataType::UInt32, false),
-            Arc::new(UInt32Array::from(counts.clone())),
-        )];
+        let counts: Vec<(u32, u32, u32)> = input
+            .par_iter()
+            .map(|(_, m)| {
+                let (s, v) = solids_and_voids(m);
+                (mesh_components(m) as u32, s as u32, v as u32)
+            })
+            .collect();
+        let column = |name: &str, get: fn(&(u32, u32, u32)) -> u32| -> (Field, ArrayRef) {
+            (
+                Field::new(name, DataType::UInt32, false),
+                Arc::new(UInt32Array::from(counts.iter().map(get).collect::<Vec<_>>())),
+            )
+        };
+        let mut details: Vec<(Field, ArrayRef)> = vec![
+            column("components", |c| c.0),
+            column("solids", |c| c.1),
+            column("voids", |c| c.2),
+        ];
         if let Some(Artifact::Table(t)) = ctx.get("voxels") {
             let grids =
                 Voxels::from_table(t).map_err(|e| e.at_port("voxels"))?.into_occupancy(p.level);
@@ -98,7 +115,7 @@ impl StageKind for Components {
                 ));
             }
         }
-        let score: Vec<f64> = counts.iter().map(|&c| f64::from(c)).collect();
+        let score: Vec<f64> = counts.iter().map(|c| f64::from(c.0)).collect();
         let table = scores::to_table(&ids, &score, details);
         Ok(Outputs::from([("scores".to_string(), Artifact::Table(table))]))
     }
@@ -165,12 +182,45 @@ mod tests {
             run(vec![("meshes", meshes.clone()), ("voxels", voxels.to_table().unwrap())]).unwrap();
         assert_eq!(scores::from_table(&t).unwrap(), vec![(7, 2.0), (9, 1.0), (11, 0.0)]);
         assert_eq!(column(&t, "components"), vec![2, 1, 0]);
+        assert_eq!(column(&t, "solids"), vec![2, 1, 0]);
+        assert_eq!(column(&t, "voids"), vec![0, 0, 0]);
         assert_eq!(column(&t, "voxel6"), vec![2, 2, 0]);
         assert_eq!(column(&t, "voxel18"), vec![2, 1, 0]);
         assert_eq!(column(&t, "voxel26"), vec![1, 1, 0]);
         let plain = run(vec![("meshes", meshes)]).unwrap();
         assert!(plain.column_by_name("voxel18").is_none());
         assert_eq!(column(&plain, "components"), vec![2, 1, 0]);
+    }
+
+    #[test]
+    fn enclosed_voids_are_counted_apart_from_solid_pieces() {
+        // A 5³ block with its 1³ center empty (one void), and a block with a 3³ hollow holding a
+        // single voxel (two solids, one void).
+        let mut hollow = Grid::new(8);
+        let mut nested = Grid::new(9);
+        for z in 1..6 {
+            for y in 1..6 {
+                for x in 1..6 {
+                    hollow.set(x, y, z, (x, y, z) != (3, 3, 3));
+                }
+            }
+        }
+        for z in 1..8 {
+            for y in 1..8 {
+                for x in 1..8 {
+                    let shell = [x, y, z].iter().any(|&c| c == 1 || c == 7);
+                    nested.set(x, y, z, shell || (x, y, z) == (4, 4, 4));
+                }
+            }
+        }
+        let t = run(vec![(
+            "meshes",
+            meshes::to_table(&[(1, mesh_of(&hollow)), (2, mesh_of(&nested))]),
+        )])
+        .unwrap();
+        assert_eq!(column(&t, "components"), vec![2, 3]);
+        assert_eq!(column(&t, "solids"), vec![1, 2]);
+        assert_eq!(column(&t, "voids"), vec![1, 1]);
     }
 
     #[test]
