@@ -1,6 +1,7 @@
 # The paper's experiment 4.2: a 3D-DCGAN trained on voxelized KIT object models, then
 # finetuned by policy gradient to MINIMIZE the number of connected components of the remeshed
-# sample, against a plain continuation from the same checkpoint.
+# sample, against a plain continuation from the same checkpoint (the same finetune with constant
+# weights).
 #
 # The KIT object models (Kasper, Xue, Dillmann, IJRR 2012; the 800-face versions shipped with
 # Dex-Net) are expected in data/kit/ (OBJ files); point elsewhere with
@@ -31,9 +32,11 @@ stages:
     inputs: { checkpoint: gan.checkpoint, data: data.voxels }
     with: { iterations: 500, batch_size: 64, objective: minimize, quality: { kind: components } }
   plain:
-    kind: train_gan
-    inputs: { data: data.voxels, resume: gan.checkpoint }
-    with: { iterations: 500, batch_size: 64 }
+    # The control: the same finetune with constant weights (same update order, same draws, the
+    # quality still computed and logged); the weights are the only difference from `pg`.
+    kind: pg_finetune
+    inputs: { checkpoint: gan.checkpoint, data: data.voxels }
+    with: { iterations: 500, batch_size: 64, objective: minimize, weights: constant, quality: { kind: components } }
   sample_pg:
     kind: sample
     inputs: { checkpoint: pg.checkpoint }

@@ -1,6 +1,7 @@
 # The paper's experiment 4.1 (Adversarial Object Generation, Jiang et al.): a 3D-DCGAN trained
 # on a synthetic prior of three merged cylinders, then finetuned by policy gradient to MINIMIZE
-# Dex-Net's robust grasp quality, against a plain continuation from the same checkpoint.
+# Dex-Net's robust grasp quality, against a plain continuation from the same checkpoint (the same
+# finetune with constant weights).
 #
 #   pipeline run pipelines/grasp.yaml
 #   pipeline run pipelines/grasp.yaml --set pg.iterations=800   # only pg and what follows re-run
@@ -22,9 +23,11 @@ stages:
     inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
     with: { iterations: 500, batch_size: 64, objective: minimize, quality: { kind: grasp } }
   plain:
-    kind: train_gan
-    inputs: { data: prior.voxels, resume: gan.checkpoint }
-    with: { iterations: 500, batch_size: 64 }
+    # The control: the same finetune with constant weights (same update order, same draws, the
+    # quality still computed and logged); the weights are the only difference from `pg`.
+    kind: pg_finetune
+    inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
+    with: { iterations: 500, batch_size: 64, objective: minimize, weights: constant, quality: { kind: grasp } }
   sample_pg:
     kind: sample
     inputs: { checkpoint: pg.checkpoint }

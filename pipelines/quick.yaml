@@ -1,6 +1,7 @@
 # The README's main job: the grasp experiment of pipelines/grasp.yaml scaled down so that it
 # finishes in minutes on a 2-core CPU, yet still shows both branches (policy-gradient finetune
-# against plain continuation), the histogram, the summary and the sample renders.
+# against the plain continuation, the same finetune with constant weights), the histogram, the
+# summary and the sample renders.
 #
 #   pipeline run pipelines/quick.yaml          # results in results/quick/
 #   pipeline run pipelines/quick.yaml          # again: nothing runs
@@ -35,19 +36,11 @@ stages:
     inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
     with: { iterations: 100, batch_size: 16, lr_g: 0.001, lr_d: 0.0002, objective: minimize, quality: { kind: grasp } }
   plain:
-    kind: train_gan
-    inputs: { data: prior.voxels, resume: gan.checkpoint }
-    with:
-      iterations: 100
-      batch_size: 16
-      z_dim: 32
-      g_widths: [32, 16, 8]
-      d_widths: [8, 16, 32]
-      mbd_kernels: 16
-      mbd_kernel_dim: 4
-      lr_g: 0.001
-      lr_d: 0.0002
-      d_first_batch_norm: false
+    # The control: the same finetune with constant weights (same update order, same draws, the
+    # quality still computed and logged); the weights are the only difference from `pg`.
+    kind: pg_finetune
+    inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
+    with: { iterations: 100, batch_size: 16, lr_g: 0.001, lr_d: 0.0002, objective: minimize, weights: constant, quality: { kind: grasp } }
   sample_pg:
     kind: sample
     inputs: { checkpoint: pg.checkpoint }

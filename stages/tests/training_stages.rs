@@ -11,7 +11,10 @@ use arrow::datatypes::{Float64Type, UInt32Type, UInt64Type};
 use engine::{Artifact, Context, Outputs, ProgressSink, ResumeStore, StageKind};
 use geometry::Grid;
 use stages::artifacts::voxels::Voxels;
-use stages::gan::pg_finetune::{PgFinetune, PgFinetuneParams};
+use stages::gan::pg_finetune::{
+    DiscriminatorParam, PgFinetune, PgFinetuneParams, QualityModeParam, SurrogateMode,
+    SurrogateParams, WeightsParam,
+};
 use stages::gan::sample::{Sample, SampleParams};
 use stages::gan::train_gan::{TrainGan, TrainGanParams};
 
@@ -140,6 +143,36 @@ fn parameters_are_checked_by_name() {
     assert_eq!(path(TrainGanParams { d_accuracy_gate: 1.5, ..tiny(1) }), "d_accuracy_gate");
     let bad = PgFinetuneParams { batch_size: 1, ..PgFinetuneParams::default() };
     assert_eq!(PgFinetune::validate(&bad).unwrap_err().path, "batch_size");
+    let pg = PgFinetuneParams::default;
+    let path = |p: PgFinetuneParams| PgFinetune::validate(&p).unwrap_err().path;
+    assert_eq!(path(PgFinetuneParams { beta: 0.0, ..pg() }), "beta");
+    assert_eq!(path(PgFinetuneParams { baseline_decay: 1.0, ..pg() }), "baseline_decay");
+    let s = |f: fn(&mut SurrogateParams)| {
+        let mut p = pg();
+        f(&mut p.surrogate);
+        path(p)
+    };
+    assert_eq!(s(|s| s.widths = vec![]), "surrogate.widths");
+    assert_eq!(s(|s| s.lr = -1.0), "surrogate.lr");
+    assert_eq!(s(|s| s.steps = 0), "surrogate.steps");
+    assert_eq!(s(|s| s.blend = 1.5), "surrogate.blend");
+    // The variants parse by name, and the defaults are Algorithm 1's.
+    let p: PgFinetuneParams = serde_json::from_value(serde_json::json!({
+        "weights": "constant", "d_update": "gated", "discriminator": "importance",
+        "quality_mode": "eval", "surrogate": { "mode": "blend", "widths": [4] }
+    }))
+    .unwrap();
+    assert_eq!(p.weights, WeightsParam::Constant);
+    assert_eq!(p.surrogate.mode, SurrogateMode::Blend);
+    assert!(serde_json::from_value::<PgFinetuneParams>(serde_json::json!({ "weights": "fair" }))
+        .is_err());
+    let d = pg().options();
+    assert_eq!(
+        (d.weights, d.d_update, d.discriminator),
+        (gan::Weights::Paper, gan::DUpdate::Always, gan::DLoss::Plain)
+    );
+    assert_eq!(d.quality_mode, gan::QualityMode::Train);
+    assert!(d.surrogate.is_none());
     let bad = SampleParams { batch_size: 0, ..SampleParams::default() };
     assert_eq!(Sample::validate(&bad).unwrap_err().path, "batch_size");
     // The quality block parses by kind, with its own parameters.
@@ -166,6 +199,15 @@ fn finetune_logs_the_quality_and_sampling_does_not_depend_on_the_batch() {
     assert_eq!(iterations(&log), [3, 4]);
     let quality = log.column_by_name("quality_mean").unwrap().as_primitive::<Float64Type>();
     assert!(quality.iter().all(|q| q.is_some_and(|q| (0.0..=1.0).contains(&q))), "{quality:?}");
+    let f64s = |name: &str| -> Vec<Option<f64>> {
+        log.column_by_name(name).unwrap().as_primitive::<Float64Type>().iter().collect()
+    };
+    assert!(f64s("effective_batch").iter().all(|e| e.is_some_and(|e| e > 0.0 && e <= 4.0)));
+    // The paper's weights clip at 0 and 2, so their mean is near 1, not exactly 1.
+    assert!(f64s("weight_mean").iter().all(|w| w.is_some_and(|w| w > 0.0 && w <= 2.0)));
+    assert!(f64s("surrogate_corr").iter().all(Option::is_none));
+    let updated = log.column_by_name("d_updated").unwrap().as_boolean().values().count_set_bits();
+    assert_eq!(updated, 2, "the discriminator updates every iteration by default");
     let sample = |batch_size| {
         let p = SampleParams { count: 5, batch_size, ..SampleParams::default() };
         table(
@@ -306,4 +348,84 @@ fn a_saved_state_that_does_not_fit_the_run_is_ignored() {
         assert!(notes.len() == 1 && notes[0].starts_with("not resuming"), "{what}: {notes:?}");
         assert_eq!(file(&out, "checkpoint"), file(&straight, "checkpoint"), "{what}");
     }
+}
+
+fn finetune(params: PgFinetuneParams, seed: u64) -> Outputs {
+    let warm = run::<TrainGan>(&tiny(2), vec![("data", prior(8))], 3);
+    run::<PgFinetune>(
+        &params,
+        vec![("checkpoint", Artifact::File(file(&warm, "checkpoint"))), ("data", prior(8))],
+        seed,
+    )
+}
+
+fn pg(iterations: u64) -> PgFinetuneParams {
+    PgFinetuneParams { iterations, batch_size: 4, ..PgFinetuneParams::default() }
+}
+
+/// The shipped pipelines' plain branch is `pg_finetune` with `weights: constant`: the quality
+/// function it computes and logs, and the discriminator's weighting, change nothing else.
+#[test]
+fn a_constant_weight_finetune_is_the_plain_continuation_whatever_it_scores() {
+    let constant = PgFinetuneParams { weights: WeightsParam::Constant, ..pg(2) };
+    let base = file(&finetune(constant.clone(), 4), "checkpoint");
+    let components: stages::gan::quality::Quality =
+        serde_json::from_value(serde_json::json!({ "kind": "components" })).unwrap();
+    for (what, p) in [
+        ("components quality", PgFinetuneParams { quality: components, ..constant.clone() }),
+        (
+            "weighted D",
+            PgFinetuneParams { discriminator: DiscriminatorParam::Weighted, ..constant.clone() },
+        ),
+        (
+            "importance D",
+            PgFinetuneParams { discriminator: DiscriminatorParam::Importance, ..constant.clone() },
+        ),
+    ] {
+        assert_eq!(file(&finetune(p, 4), "checkpoint"), base, "{what}");
+    }
+    assert_ne!(file(&finetune(pg(2), 4), "checkpoint"), base, "paper weights train differently");
+}
+
+fn carrying(iterations: u64) -> PgFinetuneParams {
+    PgFinetuneParams {
+        weights: WeightsParam::Advantage,
+        quality_mode: QualityModeParam::Train,
+        discriminator: DiscriminatorParam::Importance,
+        surrogate: SurrogateParams {
+            mode: SurrogateMode::Replace,
+            widths: vec![2],
+            warmup: 1,
+            ..SurrogateParams::default()
+        },
+        ..pg(iterations)
+    }
+}
+
+#[test]
+fn an_interrupted_finetune_with_a_baseline_and_a_surrogate_resumes_exactly() {
+    let warm = run::<TrainGan>(&tiny(2), vec![("data", prior(8))], 3);
+    let inputs = [("checkpoint", Artifact::File(file(&warm, "checkpoint"))), ("data", prior(8))];
+    let p = carrying(4);
+    let (straight, saves, _) = run_saving::<PgFinetune>(&p, &inputs, Saves::default());
+    let saved = saves.saved.lock().unwrap().clone();
+    assert_eq!(saved.len(), 3);
+    let log = table(&straight, "log");
+    let corr = log.column_by_name("surrogate_corr").unwrap();
+    assert_eq!(corr.null_count(), 1, "the surrogate predicts from its second batch on");
+    for (k, state) in saved.into_iter().enumerate() {
+        let (resumed, _, steps) =
+            run_saving::<PgFinetune>(&p, &inputs, Saves { offer: Some(state), ..Saves::default() });
+        assert_eq!(steps.ran.load(Ordering::Relaxed), 3 - k as u64);
+        assert_eq!(file(&resumed, "checkpoint"), file(&straight, "checkpoint"), "after {}", k + 1);
+        assert_eq!(log_bytes(&resumed), log_bytes(&straight), "after {}", k + 1);
+    }
+    // A state saved by another variant (no surrogate) does not fit, and is not used.
+    let (_, other, _) = run_saving::<PgFinetune>(&pg(4), &inputs, Saves::default());
+    let foreign = other.saved.lock().unwrap()[1].clone();
+    let (out, _, steps) =
+        run_saving::<PgFinetune>(&p, &inputs, Saves { offer: Some(foreign), ..Saves::default() });
+    assert_eq!(steps.ran.load(Ordering::Relaxed), 4);
+    assert!(steps.notes.lock().unwrap()[0].starts_with("not resuming"));
+    assert_eq!(file(&out, "checkpoint"), file(&straight, "checkpoint"));
 }

@@ -5,6 +5,8 @@
 use std::path::Path;
 use std::process::Command;
 
+use arrow::array::Array;
+
 use crate::support::{read_table, Project};
 
 #[test]
@@ -47,17 +49,13 @@ fn every_shipped_pipeline_checks() {
 fn tiny_settings(extra: &[&str]) -> Vec<String> {
     let net =
         ["g_widths=[4,4,4]", "d_widths=[4,4,4]", "z_dim=4", "mbd_kernels=2", "mbd_kernel_dim=2"];
-    let mut sets: Vec<String> = Vec::new();
-    for stage in ["gan", "plain"] {
-        sets.extend(net.iter().map(|kv| format!("{stage}.{kv}")));
-        sets.push(format!("{stage}.batch_size=2"));
+    let mut sets: Vec<String> = net.iter().map(|kv| format!("gan.{kv}")).collect();
+    // `pg` and `plain` (the same finetune with constant weights) continue `gan`'s checkpoint.
+    sets.extend(["gan.batch_size=2", "gan.iterations=2"].map(String::from));
+    for stage in ["pg", "plain"] {
+        sets.extend([format!("{stage}.iterations=2"), format!("{stage}.batch_size=2")]);
     }
-    // `plain` resumes from `gan` and runs its iterations on top.
-    sets.extend(["gan.iterations=2", "plain.iterations=2"].map(String::from));
-    sets.extend(
-        ["pg.iterations=2", "pg.batch_size=2", "sample_pg.count=3", "sample_plain.count=3"]
-            .map(String::from),
-    );
+    sets.extend(["sample_pg.count=3", "sample_plain.count=3"].map(String::from));
     sets.extend(extra.iter().map(|s| s.to_string()));
     sets.into_iter().flat_map(|s| ["--set".to_string(), s]).collect()
 }
@@ -71,7 +69,12 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
     args.extend(sets.iter().map(String::as_str));
     let first = p.run(&args);
     assert_eq!(first.code, 0, "{file}: {}\n{}", first.stderr, first.stdout);
-    assert!(first.with_status("ran").len() > 10, "{file}: {}", first.stdout);
+    // With a tiny GAN every quality can be equal (all weights 1), so `pg` and `plain` can make
+    // identical checkpoints whose downstream keys then coincide: one branch runs, one is cached.
+    let executed = first.statuses().values().filter(|s| *s == "ran" || *s == "cached").count();
+    assert_eq!(executed, first.statuses().len(), "{file}: {}", first.stdout);
+    assert!(first.with_status("ran").len() > 8, "{file}: {}", first.stdout);
+    assert!(executed > 10, "{file}: {}", first.stdout);
     let second = p.run(&args);
     assert_eq!(second.code, 0, "{file}: {}", second.stderr);
     assert!(second.with_status("ran").is_empty(), "{file} second run: {}", second.stdout);
@@ -94,6 +97,15 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
         assert_eq!(t.num_rows(), 3, "{scores}");
         assert!(t.column_by_name("score").is_some(), "{scores}");
     }
+    // Both branches are the finetune: both logs have the batch quality and the diagnostics.
+    for log in ["log_pg", "log_plain"] {
+        let t = read_table(&p.join(&format!("{results}/{log}.parquet")));
+        for c in ["quality_mean", "quality_std", "quality_d_corr", "effective_batch", "weight_mean"]
+        {
+            assert!(t.column_by_name(c).is_some(), "{log} lacks {c}");
+        }
+        assert_eq!(t.column_by_name("quality_mean").unwrap().null_count(), 0, "{log}");
+    }
 }
 
 #[test]
@@ -102,6 +114,8 @@ fn tiny_grasp_and_quick_pipelines_run_end_to_end() {
         "prior.count=8",
         "pg.quality.grasp.grasps=2",
         "pg.quality.grasp.samples=3",
+        "plain.quality.grasp.grasps=2",
+        "plain.quality.grasp.samples=3",
         "quality_pg.grasps=2",
         "quality_pg.samples=3",
         "quality_plain.grasps=2",

@@ -38,6 +38,8 @@ pub mod checkpoint;
 pub mod data;
 pub mod mbd;
 pub mod model;
+pub mod pg;
+pub mod surrogate;
 pub mod trainer;
 
 use ::train::cpu;
@@ -47,6 +49,11 @@ pub use arch::Architecture;
 pub use candle_core::Device;
 pub use checkpoint::Checkpoint;
 pub use data::Dataset;
+pub use pg::{
+    DLoss, DUpdate, PgOptions, PgState, QualityMode, Scored, SurrogateOptions, SurrogateUse,
+    Weights,
+};
+pub use surrogate::{Surrogate, SurrogateConfig};
 pub use trainer::{LogRow, Objective, TrainConfig, Trainer};
 
 /// Errors of this crate.

@@ -11,7 +11,7 @@ use crate::batchnorm::{Activation, BatchNorm};
 use crate::mbd::MinibatchDiscrimination;
 use train::Init;
 
-const DOWN: Conv3dParams = Conv3dParams { stride: 2, padding: 1 };
+pub(crate) const DOWN: Conv3dParams = Conv3dParams { stride: 2, padding: 1 };
 const UP: ConvTranspose3dParams =
     ConvTranspose3dParams { stride: 2, padding: 1, output_padding: 0 };
 

@@ -1,5 +1,6 @@
-//! Training (`train_gan`), the policy-gradient finetune (`pg_finetune`, the paper's
-//! Algorithm 1) and sampling, on a [`Trainer`] that holds both networks and their optimizers.
+//! Training (`train_gan`) and sampling on a [`Trainer`] that holds both networks and their
+//! optimizers; the policy-gradient finetune (`pg_finetune`, the paper's Algorithm 1) is its
+//! other iteration, in [`crate::pg`].
 //!
 //! Iteration k (counted from the start of training, so a resumed run continues the streams)
 //! draws its noise from the stream `("noise", k)` and its real batch from `("batch", k)` of the
@@ -10,10 +11,9 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor, Var};
-use rayon::prelude::*;
 
 use train::checkpoint::{put, take};
-use train::loss::{bce_with_logits, weighted_neg_log_sigmoid};
+use train::loss::{bce_with_logits, weighted_bce_with_logits};
 use train::{rng, Adam, AdamConfig};
 
 use crate::arch::Architecture;
@@ -57,11 +57,21 @@ pub struct LogRow {
     /// Mean D(x) on the real and on the generated batch.
     pub d_real: f64,
     pub d_fake: f64,
-    /// Whether the accuracy gate let the discriminator update.
+    /// Whether the discriminator updated (the accuracy gate, when there is one, let it).
     pub d_updated: bool,
     /// Mean and standard deviation of the quality over the batch (finetune only).
     pub quality_mean: Option<f64>,
     pub quality_std: Option<f64>,
+    /// Finetune only: Pearson's correlation of D(G(z)) with the quality over the batch (`None`
+    /// when either has no spread).
+    pub quality_d_corr: Option<f64>,
+    /// Finetune only: (Σw)²/Σw² of the generator's weights.
+    pub effective_batch: Option<f64>,
+    /// Finetune only: the mean generator weight.
+    pub weight_mean: Option<f64>,
+    /// Finetune with a surrogate: the correlation of its prediction with the quality, before it
+    /// trained on the batch.
+    pub surrogate_corr: Option<f64>,
     pub seconds: f64,
 }
 
@@ -74,26 +84,7 @@ pub struct Trainer {
     pub adam_d: Adam,
     pub iteration: u64,
     pub seed: u64,
-    device: Device,
-}
-
-/// The policy-gradient weights of the spec: wᵢ = clip(1 ∓ zᵢ, 0, 2) with zᵢ the standardized
-/// quality (population std), all 1 when the std is 0.
-pub fn pg_weights(q: &[f64], objective: Objective) -> Vec<f64> {
-    let (mean, std) = mean_std(q);
-    if std == 0.0 || !std.is_finite() {
-        return vec![1.0; q.len()];
-    }
-    q.iter()
-        .map(|&v| {
-            let z = (v - mean) / std;
-            let w = match objective {
-                Objective::Minimize => 1.0 - z,
-                Objective::Maximize => 1.0 + z,
-            };
-            w.clamp(0.0, 2.0)
-        })
-        .collect()
+    pub(crate) device: Device,
 }
 
 /// Mean and population standard deviation.
@@ -104,7 +95,7 @@ pub fn mean_std(q: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-fn scalar(t: &Tensor) -> Result<f64> {
+pub(crate) fn scalar(t: &Tensor) -> Result<f64> {
     Ok(t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?)
 }
 
@@ -206,12 +197,12 @@ impl Trainer {
         })
     }
 
-    fn noise(&self, stream: &str, index: u64, n: usize) -> Result<Tensor> {
+    pub(crate) fn noise(&self, stream: &str, index: u64, n: usize) -> Result<Tensor> {
         let z = rng::uniform_pm1(&mut rng::stream(self.seed, stream, index), n * self.arch.z_dim);
         Ok(Tensor::from_vec(z, (n, self.arch.z_dim), &self.device)?)
     }
 
-    fn real_batch(&self, data: &Dataset, m: usize) -> Result<Tensor> {
+    pub(crate) fn real_batch(&self, data: &Dataset, m: usize) -> Result<Tensor> {
         if data.resolution() != self.arch.resolution {
             return Err(GanError::Data(format!(
                 "the voxels are {}³ but the model is {}³",
@@ -225,7 +216,7 @@ impl Trainer {
         Ok(Tensor::from_vec(data.batch(&idx), (m, 1, r, r, r), &self.device)?)
     }
 
-    fn check(&self, v: f64, what: &'static str) -> Result<f64> {
+    pub(crate) fn check(&self, v: f64, what: &'static str) -> Result<f64> {
         if v.is_finite() {
             Ok(v)
         } else {
@@ -233,16 +224,26 @@ impl Trainer {
         }
     }
 
-    /// The discriminator's half of an iteration: loss, mean outputs, gated update.
-    fn d_step(
+    /// The discriminator's half of an iteration: loss, mean outputs, the update (only while
+    /// the batch accuracy is below the configuration's gate when `gated`). `real_w` and
+    /// `fake_w` weight the terms of the real and the generated objects per object (`pg.md`
+    /// §3); `None` is the unweighted mean.
+    pub(crate) fn d_step(
         &mut self,
         real: &Tensor,
         fake: &Tensor,
         config: &TrainConfig,
+        gated: bool,
+        real_w: Option<&Tensor>,
+        fake_w: Option<&Tensor>,
     ) -> Result<(f64, f64, f64, bool)> {
         let lr = self.discriminator.forward(real, Mode::Train, false)?;
         let lf = self.discriminator.forward(fake, Mode::Train, false)?;
-        let loss = (bce_with_logits(&lr, config.real_label)? + bce_with_logits(&lf, 0.0)?)?;
+        let term = |l: &Tensor, target: f64, w: Option<&Tensor>| match w {
+            Some(w) => weighted_bce_with_logits(l, target, w),
+            None => bce_with_logits(l, target),
+        };
+        let loss = (term(&lr, config.real_label, real_w)? + term(&lf, 0.0, fake_w)?)?;
         let loss_v = self.check(scalar(&loss)?, "discriminator loss")?;
         let pr = candle_nn::ops::sigmoid(&lr)?.to_vec1::<f32>()?;
         let pf = candle_nn::ops::sigmoid(&lf)?.to_vec1::<f32>()?;
@@ -252,7 +253,7 @@ impl Trainer {
         let accuracy = correct as f64 / (2.0 * m);
         let d_real = pr.iter().map(|&p| p as f64).sum::<f64>() / m;
         let d_fake = pf.iter().map(|&p| p as f64).sum::<f64>() / m;
-        let update = accuracy < config.d_accuracy_gate;
+        let update = !gated || accuracy < config.d_accuracy_gate;
         if update {
             let grads = loss.backward()?;
             self.adam_d.step(&grads)?;
@@ -268,7 +269,8 @@ impl Trainer {
         let z = self.noise("noise", self.iteration, m)?;
         let real = self.real_batch(data, m)?;
         let fake = self.generator.forward(&z, Mode::Train)?;
-        let (loss_d, d_real, d_fake, d_updated) = self.d_step(&real, &fake.detach(), config)?;
+        let (loss_d, d_real, d_fake, d_updated) =
+            self.d_step(&real, &fake.detach(), config, true, None, None)?;
         let lg = self.discriminator.forward(&fake, Mode::Train, true)?;
         let loss = bce_with_logits(&lg, 1.0)?;
         let loss_g = self.check(scalar(&loss)?, "generator loss")?;
@@ -284,53 +286,10 @@ impl Trainer {
             d_updated,
             quality_mean: None,
             quality_std: None,
-            seconds: start.elapsed().as_secs_f64(),
-        })
-    }
-
-    /// One iteration of the paper's Algorithm 1: generate, score each object with `quality`
-    /// (in parallel over the batch, on host densities of `res³` values), update G with the
-    /// quality-weighted loss −(1/m) Σ wᵢ log D(G(zᵢ)), then D as in plain training.
-    /// `quality(iteration, index in batch, densities)` scores one object.
-    pub fn pg_step<Q>(
-        &mut self,
-        data: &Dataset,
-        config: &TrainConfig,
-        objective: Objective,
-        quality: &Q,
-    ) -> Result<LogRow>
-    where
-        Q: Fn(u64, usize, &[f32]) -> f64 + Sync,
-    {
-        let start = Instant::now();
-        let m = config.batch_size;
-        let z = self.noise("noise", self.iteration, m)?;
-        let real = self.real_batch(data, m)?;
-        let fake = self.generator.forward(&z, Mode::Train)?;
-        let host = fake.flatten_all()?.to_vec1::<f32>()?;
-        let per = self.arch.resolution.pow(3);
-        let it = self.iteration;
-        let q: Vec<f64> =
-            host.par_chunks(per).enumerate().map(|(i, x)| quality(it, i, x)).collect();
-        let (q_mean, q_std) = mean_std(&q);
-        let w = pg_weights(&q, objective);
-        let w = Tensor::from_vec(w.iter().map(|&v| v as f32).collect::<Vec<_>>(), m, &self.device)?;
-        let lg = self.discriminator.forward(&fake, Mode::Train, true)?;
-        let loss = weighted_neg_log_sigmoid(&lg, &w)?;
-        let loss_g = self.check(scalar(&loss)?, "generator loss")?;
-        let grads = loss.backward()?;
-        self.adam_g.step(&grads)?;
-        let (loss_d, d_real, d_fake, d_updated) = self.d_step(&real, &fake.detach(), config)?;
-        self.iteration += 1;
-        Ok(LogRow {
-            iteration: self.iteration,
-            loss_d,
-            loss_g,
-            d_real,
-            d_fake,
-            d_updated,
-            quality_mean: Some(q_mean),
-            quality_std: Some(q_std),
+            quality_d_corr: None,
+            effective_batch: None,
+            weight_mean: None,
+            surrogate_corr: None,
             seconds: start.elapsed().as_secs_f64(),
         })
     }

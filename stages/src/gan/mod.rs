@@ -11,7 +11,7 @@ pub mod train_gan;
 use arrow::record_batch::RecordBatch;
 use engine::artifact::{parquet_to_table, table_to_parquet};
 use engine::{Artifact, Context, Outputs, ParamError, StageError};
-use gan::{Architecture, Checkpoint, Dataset, LogRow, Trainer};
+use gan::{Architecture, Checkpoint, Dataset, LogRow, PgState, Trainer};
 use train::driver::Training;
 
 use crate::artifacts::log::{log_rows, log_table};
@@ -106,22 +106,33 @@ pub(crate) fn describe(a: &Architecture) -> String {
     )
 }
 
+/// The finetune's carried state and how to read a saved one back (for a run with the same
+/// options).
+pub(crate) struct Carried<'a> {
+    pub state: PgState,
+    pub decode: &'a dyn Fn(&[u8]) -> gan::Result<PgState>,
+}
+
 /// Run `iterations` steps with progress through [`train::driver::drive`], then the checkpoint
-/// and log outputs.
+/// and log outputs. `pg` is the finetune's carried state (running baseline, surrogate), `None`
+/// for `train_gan`; the finetune's log has its extra columns.
 ///
-/// When the engine asks for it ([`Context::save_due`]), the trainer's checkpoint and the log
-/// so far are saved as the state to resume from; a later run of the same key that finds such a
-/// state continues from it. Training resumes exactly (the noise and batches of an iteration
-/// depend only on the seed and the iteration), so the outputs are byte for byte those of an
-/// uninterrupted run.
-pub(crate) fn drive(
+/// When the engine asks for it ([`Context::save_due`]), the trainer's checkpoint (and the
+/// finetune's carried state) and the log so far are saved as the state to resume from; a later
+/// run of the same key that finds such a state continues from it. Training resumes exactly (the
+/// noise and batches of an iteration depend only on the seed and the iteration), so the outputs
+/// are byte for byte those of an uninterrupted run.
+pub(crate) fn drive<F>(
     trainer: &mut Trainer,
     iterations: u64,
     ctx: &Context,
-    with_quality_std: bool,
-    step: impl FnMut(&mut Trainer) -> gan::Result<LogRow>,
-) -> Result<Outputs, StageError> {
-    let mut run = GanRun { trainer, step, with_quality_std };
+    pg: Option<Carried<'_>>,
+    step: F,
+) -> Result<Outputs, StageError>
+where
+    F: FnMut(&mut Trainer, Option<&mut PgState>) -> gan::Result<LogRow>,
+{
+    let mut run = GanRun { trainer, pg, step };
     let rows = train::driver::drive(&mut run, iterations, &EngineHost(ctx))?;
     let bytes = run.trainer.checkpoint().and_then(|c| c.to_bytes()).map_err(StageError::other)?;
     Ok(Outputs::from([
@@ -130,30 +141,34 @@ pub(crate) fn drive(
     ]))
 }
 
-/// A GAN trainer and its step as the driver's model: the checkpoint is the state, the log
-/// table as Parquet the log.
+/// A GAN trainer and its step as the driver's model: the checkpoint (and, for the finetune,
+/// its carried state) is the state, the log table as Parquet the log.
 struct GanRun<'a, F> {
     trainer: &'a mut Trainer,
+    pg: Option<Carried<'a>>,
     step: F,
-    with_quality_std: bool,
 }
 
 impl<F> GanRun<'_, F> {
     fn table(&self, rows: &[LogRow]) -> Result<RecordBatch, StageError> {
-        log_table(rows, self.with_quality_std).map_err(StageError::other)
+        log_table(rows, self.pg.is_some()).map_err(StageError::other)
     }
 }
 
-impl<F: FnMut(&mut Trainer) -> gan::Result<LogRow>> Training<StageError> for GanRun<'_, F> {
+impl<F> Training<StageError> for GanRun<'_, F>
+where
+    F: FnMut(&mut Trainer, Option<&mut PgState>) -> gan::Result<LogRow>,
+{
     type Row = LogRow;
-    type State = Checkpoint;
+    type State = (Checkpoint, Option<PgState>);
 
     fn iteration(&self) -> u64 {
         self.trainer.iteration
     }
 
     fn step(&mut self) -> Result<LogRow, StageError> {
-        (self.step)(self.trainer).map_err(StageError::other)
+        let state = self.pg.as_mut().map(|c| &mut c.state);
+        (self.step)(self.trainer, state).map_err(StageError::other)
     }
 
     fn describe(&self, row: &LogRow) -> String {
@@ -167,20 +182,42 @@ impl<F: FnMut(&mut Trainer) -> gan::Result<LogRow>> Training<StageError> for Gan
         text
     }
 
+    /// `train_gan`: the checkpoint. The finetune: the checkpoint's length (u64, little-endian),
+    /// the checkpoint, then the carried state.
     fn save(&self) -> Result<Vec<u8>, StageError> {
-        self.trainer.checkpoint().and_then(|c| c.to_bytes()).map_err(StageError::other)
+        let ck = self.trainer.checkpoint().and_then(|c| c.to_bytes()).map_err(StageError::other)?;
+        match &self.pg {
+            None => Ok(ck),
+            Some(c) => {
+                let extra = c.state.to_bytes().map_err(StageError::other)?;
+                Ok([(ck.len() as u64).to_le_bytes().as_slice(), &ck, &extra].concat())
+            }
+        }
     }
 
-    fn decode(&self, bytes: &[u8]) -> Result<Checkpoint, String> {
-        Checkpoint::from_bytes(bytes).map_err(|e| e.to_string())
+    fn decode(&self, bytes: &[u8]) -> Result<(Checkpoint, Option<PgState>), String> {
+        let ck = |b: &[u8]| Checkpoint::from_bytes(b).map_err(|e| e.to_string());
+        match &self.pg {
+            None => Ok((ck(bytes)?, None)),
+            Some(c) => {
+                let (len, rest) = bytes.split_first_chunk::<8>().ok_or("it is too short")?;
+                let len = usize::try_from(u64::from_le_bytes(*len)).map_err(|e| e.to_string())?;
+                let (a, b) = rest.split_at_checked(len).ok_or("it is too short")?;
+                Ok((ck(a)?, Some((c.decode)(b).map_err(|e| e.to_string())?)))
+            }
+        }
     }
 
-    fn state_iteration(state: &Checkpoint) -> u64 {
-        state.iteration
+    fn state_iteration(state: &(Checkpoint, Option<PgState>)) -> u64 {
+        state.0.iteration
     }
 
-    fn restore(&mut self, state: Checkpoint) -> Result<(), String> {
-        self.trainer.restore(&state).map_err(|e| e.to_string())
+    fn restore(&mut self, (ck, pg): (Checkpoint, Option<PgState>)) -> Result<(), String> {
+        self.trainer.restore(&ck).map_err(|e| e.to_string())?;
+        if let (Some(c), Some(state)) = (self.pg.as_mut(), pg) {
+            c.state = state;
+        }
+        Ok(())
     }
 
     fn encode_log(&self, rows: &[LogRow]) -> Result<Vec<u8>, StageError> {

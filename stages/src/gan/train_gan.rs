@@ -157,6 +157,6 @@ impl StageKind for TrainGan {
                 Trainer::new(arch, ctx.seed(), &config, device).map_err(StageError::other)?
             }
         };
-        drive(&mut trainer, p.iterations, ctx, false, |t| t.train_step(&data, &config))
+        drive(&mut trainer, p.iterations, ctx, None, |t, _| t.train_step(&data, &config))
     }
 }
