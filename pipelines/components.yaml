@@ -68,6 +68,16 @@ stages:
     kind: summary
     inputs: { pg: quality_pg.scores, plain: quality_plain.scores }
     with: { reference: plain }
+  # The components split into solid pieces and enclosed voids (the sign of each surface's
+  # enclosed volume; solids + voids = components).
+  stats_solids:
+    kind: summary
+    inputs: { pg: quality_pg.scores, plain: quality_plain.scores }
+    with: { reference: plain, column: solids }
+  stats_voids:
+    kind: summary
+    inputs: { pg: quality_pg.scores, plain: quality_plain.scores }
+    with: { reference: plain, column: voids }
   render_pg:
     kind: render
     inputs: { meshes: mesh_pg.meshes }
@@ -79,6 +89,8 @@ outputs:
   hist.svg: results/components/histogram.svg
   hist.bins: results/components/bins.parquet
   stats.summary: results/components/summary.parquet
+  stats_solids.summary: results/components/summary_solids.parquet
+  stats_voids.summary: results/components/summary_voids.parquet
   quality_pg.scores: results/components/scores_pg.parquet
   quality_plain.scores: results/components/scores_plain.parquet
   render_pg.figure: results/components/samples_pg.png

@@ -20,13 +20,14 @@ use std::sync::mpsc::{channel, Sender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use cache::{Cache, CacheError, Digest, Entry};
+use arrow::record_batch::RecordBatch;
+use cache::{Cache, CacheError, Digest, Entry, ObjectWriter};
 
 use crate::artifact;
 use crate::event::{Event, Status, SummaryStage};
 use crate::fresh::{key_document, ref_name};
 use crate::plan::Plan;
-use crate::stage::{Context, ProgressSink, ResumeStore};
+use crate::stage::{Artifact, Context, Form, OutputFile, OutputSink, ProgressSink, ResumeStore};
 
 /// How to run.
 #[derive(Clone, Debug, Default)]
@@ -134,7 +135,7 @@ pub fn run(
     let mut fatal: Option<CacheError> = None;
     let mut consumers: Vec<BTreeSet<usize>> = vec![BTreeSet::new(); plan.stages.len()];
     for (i, s) in plan.stages.iter().enumerate() {
-        for src in s.inputs.values() {
+        for src in s.inputs.values().flat_map(|input| input.sources()) {
             consumers[src.stage].insert(i);
         }
     }
@@ -238,49 +239,60 @@ pub fn run(
         // Write `outputs:`; a corrupt object sends its stage back to be recomputed.
         let mut again = false;
         output_errors.clear();
-        for out in &plan.outputs {
-            let Slot::Done { outputs, .. } = &slots[out.stage] else { continue };
-            let Some(digest) = outputs.get(&out.port).copied() else { continue };
-            let name = plan.stages[out.stage].name.clone();
-            match cache.get_object(&digest) {
-                Ok(bytes) => match write_output(&bytes, &out.ty, &out.path) {
-                    Ok(()) => emit(&Event::Output {
+        'outputs: for out in &plan.outputs {
+            let name = match out.gather {
+                true => format!("{}[*]", plan.stages[out.from[0]].instance_of),
+                false => plan.stages[out.from[0]].name.clone(),
+            };
+            let mut members = Vec::with_capacity(out.from.len());
+            for &stage in &out.from {
+                let Slot::Done { outputs, .. } = &slots[stage] else { continue 'outputs };
+                let Some(digest) = outputs.get(&out.port).copied() else { continue 'outputs };
+                match cache.get_object(&digest) {
+                    Ok(bytes) => members.push((stage, bytes)),
+                    Err(CacheError::Corrupt { digest, path })
+                        if recomputed[stage] < MAX_RECOMPUTE =>
+                    {
+                        emit(&Event::Corrupt {
+                            stage: plan.stages[stage].name.clone(),
+                            digest: digest.to_string(),
+                            path: path.display().to_string(),
+                        });
+                        recomputed[stage] += 1;
+                        forced.insert(stage);
+                        slots[stage] = Slot::Waiting;
+                        ready.push_back(stage);
+                        again = true;
+                        break 'outputs;
+                    }
+                    Err(e) => return Err(e.into()),
+                }
+            }
+            let written = if out.gather {
+                gathered_output(plan, &members, out)
+                    .and_then(|bytes| write_output(&bytes, &out.ty, &out.path))
+            } else {
+                write_output(&members[0].1, &out.ty, &out.path)
+            };
+            match written {
+                Ok(()) => emit(&Event::Output {
+                    stage: name,
+                    port: out.port.clone(),
+                    path: out.path.display().to_string(),
+                }),
+                Err(error) => {
+                    output_errors.push(format!(
+                        "output `{name}.{}` → `{}`: {error}",
+                        out.port,
+                        out.path.display()
+                    ));
+                    emit(&Event::OutputFailed {
                         stage: name,
                         port: out.port.clone(),
                         path: out.path.display().to_string(),
-                    }),
-                    Err(error) => {
-                        output_errors.push(format!(
-                            "output `{name}.{}` → `{}`: {error}",
-                            out.port,
-                            out.path.display()
-                        ));
-                        emit(&Event::OutputFailed {
-                            stage: name,
-                            port: out.port.clone(),
-                            path: out.path.display().to_string(),
-                            error,
-                        });
-                    }
-                },
-                Err(CacheError::Corrupt { digest, path })
-                    if recomputed[out.stage] < MAX_RECOMPUTE =>
-                {
-                    emit(&Event::Corrupt {
-                        stage: name,
-                        digest: digest.to_string(),
-                        path: path.display().to_string(),
+                        error,
                     });
-                    recomputed[out.stage] += 1;
-                    forced.insert(out.stage);
-                    slots[out.stage] = Slot::Waiting;
-                    ready.push_back(out.stage);
-                    again = true;
                 }
-                Err(e) => return Err(e.into()),
-            }
-            if again {
-                break;
             }
         }
         if !again {
@@ -306,6 +318,8 @@ pub fn run(
             SummaryStage {
                 name: s.name.clone(),
                 kind: s.kind.kind().to_string(),
+                instance_of: (!s.axes.is_empty()).then(|| s.instance_of.clone()),
+                axes: s.axis_values.clone(),
                 status,
                 key,
                 seconds,
@@ -348,13 +362,12 @@ fn skip_dependents(
     }
 }
 
-/// Input port → digest, from the producers' finished slots.
+/// Input name (as in the key document) → digest, from the producers' finished slots.
 fn input_digests(plan: &Plan<'_>, slots: &[Slot], stage: usize) -> BTreeMap<String, Digest> {
-    plan.stages[stage]
-        .inputs
-        .iter()
-        .filter_map(|(port, src)| match &slots[src.stage] {
-            Slot::Done { outputs, .. } => outputs.get(&src.port).map(|d| (port.clone(), *d)),
+    plan.input_slots(stage)
+        .into_iter()
+        .filter_map(|slot| match &slots[slot.source.stage] {
+            Slot::Done { outputs, .. } => outputs.get(&slot.source.port).map(|d| (slot.key, *d)),
             _ => None,
         })
         .collect()
@@ -430,35 +443,71 @@ fn run_one(
         };
 
         let mut artifacts = BTreeMap::new();
-        for (port, src) in &stage.inputs {
-            let Some(digest) = inputs.get(port).copied() else {
+        let mut stored = Vec::new();
+        let mut gathered: BTreeMap<&str, Vec<(&artifact::Tags, RecordBatch)>> = BTreeMap::new();
+        for slot in plan.input_slots(i) {
+            let (port, src) = (slot.port, slot.source);
+            let Some(digest) = inputs.get(&slot.key).copied() else {
                 return Ok(failed(vec![format!(
                     "input `{port}` has no digest: this is a bug in pipeline"
                 )]));
-            };
-            let bytes = match cache.get_object(&digest) {
-                Ok(b) => b,
-                Err(CacheError::Corrupt { digest, path })
-                | Err(CacheError::MissingObject { digest, path }) => {
-                    return Ok(Outcome::BadInput {
-                        producer: src.stage,
-                        digest,
-                        path: path.display().to_string(),
-                    })
-                }
-                Err(e) => return Err(e),
             };
             let Some(ty) = plan.output_type(src.stage, &src.port) else {
                 return Ok(failed(vec![format!(
                     "input `{port}` has no type: this is a bug in pipeline"
                 )]));
             };
-            match artifact::decode(bytes, &ty) {
-                Ok(a) => {
-                    artifacts.insert(port.clone(), Arc::new(a));
+            let bad_input = |e: CacheError| match e {
+                CacheError::Corrupt { digest, path }
+                | CacheError::MissingObject { digest, path } => Ok(Outcome::BadInput {
+                    producer: src.stage,
+                    digest,
+                    path: path.display().to_string(),
+                }),
+                e => Err(e),
+            };
+            let undecodable = |e: artifact::ArtifactError| {
+                let mut chain = vec![format!("input `{port}` (object {digest})")];
+                chain.extend(error_chain(&e));
+                failed(chain)
+            };
+            // Inputs the kind reads in parts stay in their file (checked against the digest),
+            // decoded row group by row group; the others (and gathered members) are decoded
+            // whole here.
+            let streamed = stage.kind.streamed_inputs().contains(&port);
+            if ty.form == Form::Table && streamed && slot.tags.is_none() {
+                let file = match cache.open_object(&digest) {
+                    Ok(f) => f,
+                    Err(e) => return bad_input(e),
+                };
+                match artifact::TableFile::open(file).and_then(|t| t.check_type(&ty).map(|()| t)) {
+                    Ok(t) => stored.push((port.to_string(), t)),
+                    Err(e) => return Ok(undecodable(e)),
+                }
+                continue;
+            }
+            let bytes = match cache.get_object(&digest) {
+                Ok(b) => b,
+                Err(e) => return bad_input(e),
+            };
+            match (artifact::decode(bytes, &ty), slot.tags) {
+                (Ok(Artifact::Table(t)), Some(tags)) => {
+                    gathered.entry(port).or_default().push((tags, t));
+                }
+                (Ok(a), _) => {
+                    artifacts.insert(port.to_string(), Arc::new(a));
+                }
+                (Err(e), _) => return Ok(undecodable(e)),
+            }
+        }
+        for (port, members) in gathered {
+            let members: Vec<_> = members.iter().map(|(t, b)| (*t, b)).collect();
+            match artifact::gather_tables(&members) {
+                Ok(t) => {
+                    artifacts.insert(port.to_string(), Arc::new(Artifact::Table(t)));
                 }
                 Err(e) => {
-                    let mut chain = vec![format!("input `{port}` (object {digest})")];
+                    let mut chain = vec![format!("gathered input `{port}`")];
                     chain.extend(error_chain(&e));
                     return Ok(failed(chain));
                 }
@@ -478,7 +527,12 @@ fn run_one(
             cache.remove_partial(&key)?;
         }
         let progress = Arc::new(Progress::new(i, tx.clone()));
-        let mut ctx = Context::new(artifacts, stage.seed, progress, scratch.path().to_path_buf());
+        let sink = Arc::new(CacheSink { cache: cache.clone(), done: Arc::default() });
+        let mut ctx = Context::new(artifacts, stage.seed, progress, scratch.path().to_path_buf())
+            .with_output_sink(Arc::clone(&sink) as Arc<dyn OutputSink>);
+        for (port, table) in stored {
+            ctx = ctx.with_stored_table(port, table);
+        }
         if let Some(every) = save_every {
             ctx = ctx.with_resume(Arc::new(CacheResume { cache: cache.clone(), key }), every);
         }
@@ -497,26 +551,46 @@ fn run_one(
                 )]));
             }
         };
+        // Each output goes to the cache as it is encoded (tables row group by row group), or
+        // was written there by the stage already (`Context::table_writer`).
         let mut digests = BTreeMap::new();
+        let written = ctx.written_outputs();
         for port in stage.kind.outputs() {
-            let Some(a) = outputs.get(port.name) else {
-                return Ok(failed(vec![format!(
-                    "the stage returned no output `{}` (this is a bug in the stage kind)",
-                    port.name
-                )]));
-            };
-            let bytes = match artifact::encode(a, &port.ty) {
-                Ok(b) => b,
-                Err(e) => {
-                    let mut chain = vec![format!("output `{}`", port.name)];
-                    chain.extend(error_chain(&e));
-                    return Ok(failed(chain));
+            let digest = match (outputs.get(port.name), sink.take(port.name)) {
+                (Some(Artifact::File(bytes)), None) if matches!(port.ty.form, Form::File { .. }) => {
+                    cache.put_object(bytes)?
+                }
+                (Some(a), None) => {
+                    let writer = cache.object_writer()?;
+                    match artifact::encode_into(a, &port.ty, writer) {
+                        Ok(w) => w.commit()?,
+                        Err(e) => {
+                            let mut chain = vec![format!("output `{}`", port.name)];
+                            chain.extend(error_chain(&e));
+                            return Ok(failed(chain));
+                        }
+                    }
+                }
+                (None, Some(writer)) => writer.commit()?,
+                (Some(_), Some(_)) => {
+                    return Ok(failed(vec![format!(
+                        "the stage both returned and wrote output `{}` (this is a bug in the stage kind)",
+                        port.name
+                    )]))
+                }
+                (None, None) => {
+                    return Ok(failed(vec![format!(
+                        "the stage returned no output `{}` (this is a bug in the stage kind)",
+                        port.name
+                    )]))
                 }
             };
-            digests.insert(port.name.to_string(), cache.put_object(&bytes)?);
+            digests.insert(port.name.to_string(), digest);
         }
-        if let Some(extra) =
-            outputs.keys().find(|k| !stage.kind.outputs().iter().any(|p| p.name == k.as_str()))
+        if let Some(extra) = outputs
+            .keys()
+            .chain(written.iter())
+            .find(|k| !stage.kind.outputs().iter().any(|p| p.name == k.as_str()))
         {
             return Ok(failed(vec![format!("the stage returned an undeclared output `{extra}` (this is a bug in the stage kind)")]));
         }
@@ -539,6 +613,50 @@ fn run_one(
     attempt().unwrap_or_else(Outcome::Fatal)
 }
 
+/// Where a stage's streamed outputs go: objects being written to the cache's `tmp/`, hashed
+/// as they are written, committed under their digest once the stage has succeeded (dropped,
+/// and so removed, when it fails).
+struct CacheSink {
+    cache: Cache,
+    done: Arc<Mutex<BTreeMap<String, ObjectWriter>>>,
+}
+
+impl CacheSink {
+    fn take(&self, port: &str) -> Option<ObjectWriter> {
+        self.done.lock().ok()?.remove(port)
+    }
+}
+
+impl OutputSink for CacheSink {
+    fn create(&self, port: &str) -> std::io::Result<Box<dyn OutputFile>> {
+        let writer = self.cache.object_writer().map_err(std::io::Error::other)?;
+        Ok(Box::new(CacheFile { port: port.to_string(), writer, done: Arc::clone(&self.done) }))
+    }
+}
+
+struct CacheFile {
+    port: String,
+    writer: ObjectWriter,
+    done: Arc<Mutex<BTreeMap<String, ObjectWriter>>>,
+}
+
+impl Write for CacheFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.writer.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.writer.flush()
+    }
+}
+
+impl OutputFile for CacheFile {
+    fn finish(self: Box<Self>) -> std::io::Result<()> {
+        let mut done = self.done.lock().map_err(|_| std::io::Error::other("poisoned"))?;
+        done.insert(self.port, self.writer);
+        Ok(())
+    }
+}
+
 /// A stage's resumable state, kept in the cache under its key (see [`Cache::put_partial`]).
 struct CacheResume {
     cache: Cache,
@@ -554,6 +672,23 @@ impl ResumeStore for CacheResume {
     fn save(&self, state: &[u8]) -> Result<(), String> {
         self.cache.put_partial(&self.key, state).map_err(|e| e.to_string())
     }
+}
+
+/// The Parquet bytes of a gathered `outputs:` entry: every member's table with its axis columns.
+fn gathered_output(
+    plan: &Plan<'_>,
+    members: &[(usize, Vec<u8>)],
+    out: &crate::plan::PlannedOutput,
+) -> Result<Vec<u8>, String> {
+    let mut tables = Vec::with_capacity(members.len());
+    for (stage, bytes) in members {
+        let (batch, _) =
+            artifact::parquet_to_table(bytes.clone()).map_err(|e| error_chain(&e).join(": "))?;
+        tables.push((&plan.stages[*stage].axis_values, batch));
+    }
+    let refs: Vec<_> = tables.iter().map(|(t, b)| (*t, b)).collect();
+    let table = artifact::gather_tables(&refs).map_err(|e| error_chain(&e).join(": "))?;
+    artifact::table_to_parquet(&table, &out.ty).map_err(|e| error_chain(&e).join(": "))
 }
 
 /// Write `bytes` (an artifact of type `ty`) to `path` atomically: CSV when a table goes to a

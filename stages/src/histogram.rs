@@ -22,6 +22,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifacts::{BINS, FIGURE, SCORES, SVG};
+use crate::figure::Drawing;
 use crate::series::{read_series, Bins, Series};
 
 /// The `histogram` kind.
@@ -119,7 +120,7 @@ impl StageKind for Histogram {
     }
 
     fn run(params: &HistogramParams, ctx: &Context) -> Result<Outputs, StageError> {
-        let series = read_series(ctx, &params.order)?;
+        let series = read_series(ctx, &params.order, "score")?;
         if let Some(name) = params.labels.keys().find(|k| !series.iter().any(|s| &s.name == *k)) {
             let all: Vec<_> = series.iter().map(|s| s.name.as_str()).collect();
             return Err(StageError::failed(format!(

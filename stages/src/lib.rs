@@ -1,11 +1,14 @@
 //! The stage kinds, one per file, grouped in one folder per model family (`gan/`,
-//! `geometry/`), and the registry that lists them. What several families use stays at the top:
-//! the artifact tables (`artifacts/`), the evaluation kinds (`histogram`, `summary`, with
-//! `series` and `fonts`), the training kinds' engine side (`training`) and the test kinds. A
-//! family never imports another family's stage files for shared machinery; the domain code
-//! lives in the crates beside this one (`geometry`, `grasp`, `train`, `gan`).
+//! `geometry/`, `video/`), and the registry that lists them. What several families use stays at
+//! the top: the artifact tables (`artifacts/`), the evaluation kinds (`histogram`, `summary`,
+//! `compare`, with `series`, `figure` and `fonts`), the training kinds' engine side (`training`)
+//! and the test kinds. A family never imports another family's stage files for shared
+//! machinery; the domain code lives in the crates beside this one (`geometry`, `grasp`,
+//! `train`, `gan`, `video`).
 
 pub mod artifacts;
+pub mod compare;
+pub mod figure;
 pub mod fonts;
 pub mod gan;
 pub mod geometry;
@@ -13,12 +16,14 @@ pub mod histogram;
 mod series;
 pub mod summary;
 pub mod training;
+pub mod video;
 
 use engine::Registry;
 
 /// Every stage kind, in one table. Adding a kind adds one line here.
 pub fn registry() -> Registry {
     let mut r = Registry::default();
+    r.register::<compare::Compare>();
     r.register::<geometry::ferrari_canny::FerrariCanny>();
     r.register::<geometry::grasp_quality::GraspQuality>();
     r.register::<geometry::components::Components>();
@@ -33,6 +38,8 @@ pub fn registry() -> Registry {
     r.register::<summary::Summary>();
     r.register::<geometry::thin_objects::ThinObjects>();
     r.register::<geometry::voxelize::Voxelize>();
+    r.register::<video::push_sim::PushSim>();
+    r.register::<video::video_metrics::VideoMetrics>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
     r

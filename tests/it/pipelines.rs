@@ -20,7 +20,17 @@ fn every_shipped_pipeline_checks() {
     files.sort();
     let names: Vec<String> =
         files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["components.yaml", "grasp.yaml", "quick.yaml"]);
+    assert_eq!(
+        names,
+        [
+            "components.yaml",
+            "grasp.yaml",
+            "quick-seeds.yaml",
+            "quick-variants.yaml",
+            "quick.yaml",
+            "video-data.yaml"
+        ]
+    );
     // The pipelines of recorded experiments that are not a shipped file with `--set`.
     let recorded: Vec<_> = std::fs::read_dir(root.join("docs/results"))
         .unwrap()
@@ -59,6 +69,20 @@ fn tiny_settings(extra: &[&str]) -> Vec<String> {
     sets.extend(extra.iter().map(|s| s.to_string()));
     sets.into_iter().flat_map(|s| ["--set".to_string(), s]).collect()
 }
+
+/// The grasp pipelines' quality settings for tiny runs: 8 prior objects, 2 grasps × 3 samples
+/// (both branches are `pg_finetune` with a grasp quality).
+const TINY_GRASP: [&str; 9] = [
+    "prior.count=8",
+    "pg.quality.grasp.grasps=2",
+    "pg.quality.grasp.samples=3",
+    "plain.quality.grasp.grasps=2",
+    "plain.quality.grasp.samples=3",
+    "quality_pg.grasps=2",
+    "quality_pg.samples=3",
+    "quality_plain.grasps=2",
+    "quality_plain.samples=3",
+];
 
 /// Copies the shipped pipeline `file` into `p` and runs it, shrunk by `sets`, twice: the first
 /// run makes every output, the second executes nothing.
@@ -110,19 +134,8 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
 
 #[test]
 fn tiny_grasp_and_quick_pipelines_run_end_to_end() {
-    let grasp = [
-        "prior.count=8",
-        "pg.quality.grasp.grasps=2",
-        "pg.quality.grasp.samples=3",
-        "plain.quality.grasp.grasps=2",
-        "plain.quality.grasp.samples=3",
-        "quality_pg.grasps=2",
-        "quality_pg.samples=3",
-        "quality_plain.grasps=2",
-        "quality_plain.samples=3",
-    ];
-    run_tiny(&Project::new(), "grasp.yaml", &tiny_settings(&grasp), "results/grasp");
-    run_tiny(&Project::new(), "quick.yaml", &tiny_settings(&grasp), "results/quick");
+    run_tiny(&Project::new(), "grasp.yaml", &tiny_settings(&TINY_GRASP), "results/grasp");
+    run_tiny(&Project::new(), "quick.yaml", &tiny_settings(&TINY_GRASP), "results/quick");
 }
 
 #[test]
@@ -145,4 +158,130 @@ fn tiny_components_pipeline_runs_end_to_end_on_mesh_files() {
         p.file(&format!("kit/box{i}.obj"), &obj);
     }
     run_tiny(&p, "components.yaml", &tiny_settings(&["meshes.path=kit"]), "results/components");
+}
+
+#[test]
+fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let p = Project::new();
+    let file = "quick-seeds.yaml";
+    p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
+    let mut settings = TINY_GRASP.to_vec();
+    settings.push("effect.bootstrap=200");
+    let sets = tiny_settings(&settings);
+    let mut args: Vec<&str> = vec!["run", file, "--json"];
+    args.extend(sets.iter().map(String::as_str));
+    let first = p.run(&args).ok();
+    // prior, then 3 instances of each of the 9 stages of a chain, then the comparison (a tiny
+    // GAN can give two instances identical samples, whose downstream keys then coincide; with
+    // every tiny quality equal, `pg` and `plain` make the same checkpoint, so one branch's
+    // samples and scores are cached).
+    assert_eq!(first.statuses().len(), 1 + 3 * 9 + 1, "{}", first.stdout);
+    assert!(first.with_status("ran").len() >= 1 + 3 * 6 + 1, "{}", first.stdout);
+    assert!(first.statuses().values().all(|s| s == "ran" || s == "cached"));
+    assert!(p.run(&args).ok().with_status("ran").is_empty());
+    let table = read_table(&p.join("results/quick-seeds/compare.parquet"));
+    assert_eq!(table.num_rows(), 4, "3 replicates and the pooled row");
+    let png = std::fs::read(p.join("results/quick-seeds/forest.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let scores = read_table(&p.join("results/quick-seeds/scores_pg.parquet"));
+    assert_eq!(scores.num_rows(), 9);
+    assert!(scores.column_by_name("seed").is_some());
+    assert!(p.join("results/quick-seeds/log_pg_3.parquet").exists());
+}
+
+#[test]
+fn tiny_video_data_pipeline_runs_end_to_end_twice() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let p = Project::new();
+    let file = "video-data.yaml";
+    p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
+    let mut args = vec!["run", file, "--json"];
+    let sets = ["train.sequences=2", "test_seen.sequences=2", "test_novel.sequences=2"];
+    let sets: Vec<String> = sets
+        .iter()
+        .chain(&["train.length=3", "test_seen.length=3", "test_novel.length=3"])
+        .map(|s| s.to_string())
+        .collect();
+    for s in &sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    let first = p.run(&args);
+    assert_eq!(first.code, 0, "{}\n{}", first.stderr, first.stdout);
+    assert_eq!(first.with_status("ran").len(), 3, "{}", first.stdout);
+    let second = p.run(&args);
+    assert_eq!(second.code, 0, "{}", second.stderr);
+    assert!(second.with_status("ran").is_empty(), "second run: {}", second.stdout);
+    for split in ["train", "test_seen", "test_novel"] {
+        let t = read_table(&p.join(&format!("results/video/frames_{split}.parquet")));
+        assert_eq!(t.num_rows(), 6, "{split}");
+        let columns: Vec<&str> =
+            t.schema_ref().fields().iter().map(|f| f.name().as_str()).collect();
+        assert_eq!(columns, ["seq_id", "t", "split", "image", "state", "action", "objects"]);
+        assert_eq!(t.schema_ref().metadata()["split"], split);
+    }
+}
+
+/// Issue #13's byte-identity: the shipped plain branch (`pg_finetune` with `weights: constant`),
+/// run by the engine with 1 and with 2 worker threads, makes the checkpoint of the unweighted
+/// loop −(1/m) Σ log D(G(z)) (the weighting code bypassed), computed here through the `gan`
+/// crate from the `gan` stage's checkpoint and the prior. (The kind it replaces, `train_gan`
+/// resumed, is another loop, D first and gated, so no byte-identity with it exists; no shipped
+/// pipeline runs it as the plain branch any more.)
+#[test]
+fn the_plain_branch_is_the_unweighted_finetune_at_any_thread_count() {
+    use gan::{Checkpoint, Dataset, PgOptions, PgState, TrainConfig, Trainer, Weights};
+    use stages::artifacts::voxels::Voxels;
+
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("pipelines/quick.yaml")).unwrap();
+    let seed: u64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("seed: "))
+        .expect("quick.yaml sets its seed")
+        .trim()
+        .parse()
+        .unwrap();
+    let mut extra = TINY_GRASP.to_vec();
+    extra.push("plain.iterations=3");
+    let sets = tiny_settings(&extra);
+    let export = |p: &Project, artifact: &str, out: &str| {
+        let mut args = vec!["export", "quick.yaml", artifact, "-o", out];
+        args.extend(sets.iter().map(String::as_str));
+        p.run(&args).ok();
+        p.join(out)
+    };
+    let mut checkpoints = Vec::new();
+    for jobs in ["1", "2"] {
+        let p = Project::new();
+        p.file("quick.yaml", &text);
+        let mut args = vec!["run", "quick.yaml", "--json", "--only", "plain", "--jobs", jobs];
+        args.extend(sets.iter().map(String::as_str));
+        p.run(&args).ok();
+        let plain = std::fs::read(export(&p, "plain.checkpoint", "plain.safetensors")).unwrap();
+        let gan = std::fs::read(export(&p, "gan.checkpoint", "gan.safetensors")).unwrap();
+        let prior = read_table(&export(&p, "prior.voxels", "prior.parquet"));
+        checkpoints.push((plain, gan, prior));
+    }
+    let (plain, gan, prior) = &checkpoints[0];
+    assert!(*plain == checkpoints[1].0, "1 and 2 worker threads make different checkpoints");
+
+    let Voxels::Occupancy { resolution, grids } = Voxels::from_table(prior).unwrap() else {
+        panic!("the CSG prior is occupancy grids");
+    };
+    let densities: Vec<f32> =
+        grids.iter().flat_map(|(_, g)| g.as_slice().iter().map(|&b| b as u8 as f32)).collect();
+    let data = Dataset::from_densities(resolution, densities).unwrap();
+    let ck = Checkpoint::from_bytes(gan).unwrap();
+    // The stage's optimizer settings as quick.yaml and the tiny settings give them.
+    let config = TrainConfig { batch_size: 2, lr_g: 0.001, lr_d: 0.0002, ..TrainConfig::default() };
+    let mut t = Trainer::from_checkpoint(&ck, seed, &config, gan::Device::Cpu).unwrap();
+    let opts = PgOptions { weights: Weights::Bypass, ..PgOptions::default() };
+    let mut state = PgState::default();
+    for _ in 0..3 {
+        t.pg_step(&data, &config, &opts, &mut state, &|_, _| 0.0).unwrap();
+    }
+    let oracle = t.checkpoint().unwrap().to_bytes().unwrap();
+    assert_eq!(Checkpoint::from_bytes(plain).unwrap().iteration, ck.iteration + 3);
+    assert!(*plain == oracle, "the plain branch is not the unweighted loop");
 }

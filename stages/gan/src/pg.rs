@@ -119,7 +119,7 @@ pub struct Baseline {
 }
 
 /// What a finetune carries from one iteration to the next besides the networks: the running
-/// baseline, the surrogate, and the iterations done in this finetune (for the warm-up).
+/// baseline and the surrogate (whose count of batches trained on times its warm-up).
 #[derive(Default)]
 pub struct PgState {
     pub baseline: Option<Baseline>,

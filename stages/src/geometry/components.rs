@@ -54,6 +54,7 @@ impl StageKind for Components {
         Port::new("meshes", MESHES, "the meshes to count pieces of"),
         Port::optional("voxels", VOXELS, "grids with the same ids, for the voxel6/18/26 columns"),
     ];
+    const STREAMED_INPUTS: &'static [&'static str] = &["meshes"];
     const OUTPUTS: &'static [Port] = &[Port::new(
         "scores",
         SCORES,
@@ -68,15 +69,18 @@ impl StageKind for Components {
     }
 
     fn run(p: &ComponentsParams, ctx: &Context) -> Result<Outputs, StageError> {
-        let input = meshes::from_table(ctx.table("meshes")?).map_err(|e| e.at_port("meshes"))?;
-        let ids: Vec<u32> = input.iter().map(|(id, _)| *id).collect();
-        let counts: Vec<(u32, u32, u32)> = input
-            .par_iter()
-            .map(|(_, m)| {
+        // Meshes row group by row group: memory grows with a row group, not with the table.
+        let reader = ctx.table_reader("meshes")?;
+        let mut ids = Vec::with_capacity(reader.num_rows());
+        let mut counts: Vec<(u32, u32, u32)> = Vec::with_capacity(reader.num_rows());
+        for part in reader.parts() {
+            let input = meshes::from_table(&part?).map_err(|e| e.at_port("meshes"))?;
+            ids.extend(input.iter().map(|(id, _)| *id));
+            counts.par_extend(input.par_iter().map(|(_, m)| {
                 let (s, v) = solids_and_voids(m);
                 (mesh_components(m) as u32, s as u32, v as u32)
-            })
-            .collect();
+            }));
+        }
         let column = |name: &str, get: fn(&(u32, u32, u32)) -> u32| -> (Field, ArrayRef) {
             (
                 Field::new(name, DataType::UInt32, false),
@@ -88,7 +92,7 @@ impl StageKind for Components {
             column("solids", |c| c.1),
             column("voids", |c| c.2),
         ];
-        if let Some(Artifact::Table(t)) = ctx.get("voxels") {
+        if let Some(t) = ctx.optional_table("voxels")? {
             let grids =
                 Voxels::from_table(t).map_err(|e| e.at_port("voxels"))?.into_occupancy(p.level);
             let by_id: HashMap<u32, &Grid<bool>> = grids.iter().map(|(id, g)| (*id, g)).collect();

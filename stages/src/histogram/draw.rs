@@ -6,8 +6,8 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 
 use super::{HistogramParams, SeriesHistogram};
+use crate::figure::{format_tick, format_value, Drawing};
 use crate::series::{Bins, Series};
-use engine::StageError;
 
 /// Series colors, in order (matplotlib's "tab10"); they repeat after ten series.
 const PALETTE: [RGBColor; 10] = [
@@ -86,40 +86,11 @@ impl Figure {
             layers,
         }
     }
+}
 
-    /// The figure as PNG bytes (8-bit RGB, no timestamps or other varying chunks).
-    pub fn png(&self) -> Result<Vec<u8>, StageError> {
-        let (w, h) = (self.width, self.height);
-        let mut rgb = vec![0u8; w as usize * h as usize * 3];
-        {
-            let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-            self.draw(&root).map_err(|e| drawing_failed("PNG", e))?;
-            root.present().map_err(|e| drawing_failed("PNG", e))?;
-        }
-        let mut out = Vec::new();
-        let mut encoder = png::Encoder::new(&mut out, w, h);
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        encoder.set_compression(png::Compression::Default);
-        encoder.set_filter(png::FilterType::Paeth);
-        let encoded = encoder.write_header().and_then(|mut writer| {
-            writer.write_image_data(&rgb)?;
-            writer.finish()
-        });
-        encoded.map_err(|e| StageError::failed(format!("encoding the PNG: {e}")))?;
-        Ok(out)
-    }
-
-    /// The figure as an SVG document.
-    pub fn svg(&self) -> Result<String, StageError> {
-        let mut out = String::new();
-        {
-            let root =
-                SVGBackend::with_string(&mut out, (self.width, self.height)).into_drawing_area();
-            self.draw(&root).map_err(|e| drawing_failed("SVG", e))?;
-            root.present().map_err(|e| drawing_failed("SVG", e))?;
-        }
-        Ok(out)
+impl Drawing for Figure {
+    fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
     }
 
     fn draw<DB: DrawingBackend>(
@@ -219,7 +190,9 @@ impl Figure {
             .draw()?;
         Ok(())
     }
+}
 
+impl Figure {
     /// The outline of a step histogram: up and down the bar edges, from 0 to 0.
     fn outline(&self, heights: &[f64]) -> Vec<(f64, f64)> {
         let mut points = Vec::with_capacity(2 * heights.len() + 2);
@@ -230,51 +203,5 @@ impl Figure {
         }
         points.push((self.bins.hi, 0.0));
         points
-    }
-}
-
-fn drawing_failed<E: std::error::Error + Send + Sync>(
-    what: &str,
-    error: DrawingAreaErrorKind<E>,
-) -> StageError {
-    StageError::failed(format!("drawing the {what} figure: {error}"))
-}
-
-/// A value for a legend: four significant digits, scientific notation when very small or large.
-pub(super) fn format_value(v: f64) -> String {
-    if v == 0.0 || !v.is_finite() {
-        return format!("{v}");
-    }
-    let magnitude = v.abs().log10().floor();
-    if !(-4.0..5.0).contains(&magnitude) {
-        let s = format!("{v:.3e}");
-        let (mantissa, exponent) = s.split_once('e').unwrap_or((&s, "0"));
-        return format!("{}e{exponent}", trim_zeros(mantissa));
-    }
-    let decimals = (3.0 - magnitude).max(0.0) as usize;
-    trim_zeros(&format!("{v:.decimals$}")).to_string()
-}
-
-/// A tick label on an axis spanning `span`: as many decimals as the tick spacing needs,
-/// scientific notation for very fine ticks.
-pub(super) fn format_tick(v: f64, span: f64) -> String {
-    let step = span / 10.0;
-    let decimals = (-step.log10().floor()).max(0.0) as usize;
-    if v == 0.0 {
-        return "0".to_string();
-    }
-    if decimals > 5 {
-        let s = format!("{v:.2e}");
-        let (mantissa, exponent) = s.split_once('e').unwrap_or((&s, "0"));
-        return format!("{}e{exponent}", trim_zeros(mantissa));
-    }
-    format!("{v:.decimals$}")
-}
-
-fn trim_zeros(s: &str) -> &str {
-    if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.')
-    } else {
-        s
     }
 }
