@@ -7,6 +7,7 @@ use std::process::Command;
 
 use arrow::array::Array;
 
+use crate::report;
 use crate::support::{read_table, Project};
 
 #[test]
@@ -130,6 +131,22 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
         }
         assert_eq!(t.column_by_name("quality_mean").unwrap().null_count(), 0, "{log}");
     }
+    let curves = std::fs::read(p.join(&format!("{results}/curves.png"))).unwrap();
+    assert_eq!(&curves[..8], b"\x89PNG\r\n\x1a\n");
+    // The report of the run: every stage fresh, every figure inline, the logs as curves.
+    let mut report_args: Vec<&str> = vec![file];
+    report_args.extend(sets.iter().map(String::as_str));
+    let r = report::check(p, &report_args);
+    assert!(r.states.values().all(|s| s == "fresh"), "{file}: {:?}", r.states);
+    let alts: Vec<&str> = r.images.iter().map(|(alt, ..)| alt.as_str()).collect();
+    for figure in ["hist.figure", "render_pg.figure", "render_plain.figure", "curves.figure"] {
+        assert!(alts.contains(&figure), "{file}: no {figure} in {alts:?}");
+    }
+    for log in ["gan.log", "pg.log", "plain.log"] {
+        assert!(alts.contains(&format!("training curves of {log}").as_str()), "{file}: {log}");
+    }
+    assert!(r.texts["stats"].contains("2 rows × 10 columns"), "{}", r.texts["stats"]);
+    assert!(r.bytes < 5 << 20, "{file}: the report is {} bytes", r.bytes);
 }
 
 #[test]
@@ -172,11 +189,11 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     let mut args: Vec<&str> = vec!["run", file, "--json"];
     args.extend(sets.iter().map(String::as_str));
     let first = p.run(&args).ok();
-    // prior, then 3 instances of each of the 9 stages of a chain, then the comparison (a tiny
-    // GAN can give two instances identical samples, whose downstream keys then coincide; with
-    // every tiny quality equal, `pg` and `plain` make the same checkpoint, so one branch's
+    // prior, then 3 instances of each of the 10 stages that follow gan, then the comparison (a
+    // tiny GAN can give two instances identical samples, whose downstream keys then coincide;
+    // with every tiny quality equal, `pg` and `plain` make the same checkpoint, so one branch's
     // samples and scores are cached).
-    assert_eq!(first.statuses().len(), 1 + 3 * 9 + 1, "{}", first.stdout);
+    assert_eq!(first.statuses().len(), 1 + 3 * 10 + 1, "{}", first.stdout);
     assert!(first.with_status("ran").len() >= 1 + 3 * 6 + 1, "{}", first.stdout);
     assert!(first.statuses().values().all(|s| s == "ran" || s == "cached"));
     assert!(p.run(&args).ok().with_status("ran").is_empty());
@@ -188,6 +205,24 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     assert_eq!(scores.num_rows(), 9);
     assert!(scores.column_by_name("seed").is_some());
     assert!(p.join("results/quick-seeds/log_pg_3.parquet").exists());
+    assert!(p.join("results/quick-seeds/curves_2.png").exists());
+    // The report puts the comparison first, then the instances of each stage together.
+    let mut report_args = vec![file];
+    report_args.extend(sets.iter().map(String::as_str));
+    let r = report::check(&p, &report_args);
+    assert_eq!(r.order.len(), 32);
+    assert_eq!(r.order[..2], ["effect", "prior"]);
+    assert_eq!(r.order[2..5], ["gan@seed=1", "gan@seed=2", "gan@seed=3"]);
+    assert!(r.states.values().all(|s| s == "fresh"), "{:?}", r.states);
+    let alts: Vec<&str> = r.images.iter().map(|(alt, ..)| alt.as_str()).collect();
+    assert!(alts.contains(&"effect.figure"), "{alts:?}");
+    assert!(alts.contains(&"curves@seed=3.figure"), "{alts:?}");
+    assert!(r.texts["effect"].contains("4 rows"), "{}", r.texts["effect"]);
+    let html = std::fs::read_to_string(p.join("report.html")).unwrap();
+    assert!(
+        html.contains("<h2>gan <span class=\"kind\">train_gan · 3 instances over seed</span></h2>")
+    );
+    assert!(html.find("Comparisons").unwrap() < html.find("Every stage").unwrap());
 }
 
 #[test]
