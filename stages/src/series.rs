@@ -26,21 +26,38 @@ pub(crate) struct Series {
 impl Series {
     /// The series in `artifact`, connected under `name`.
     pub fn from_artifact(name: &str, artifact: &Artifact) -> Result<Self, StageError> {
+        Self::from_column(name, artifact, "score")
+    }
+
+    /// The series of the float64 or integer column `column` of `artifact` (integers, such as
+    /// the `components` stage's `solids` and `voids` counts, read as float64).
+    pub fn from_column(name: &str, artifact: &Artifact, column: &str) -> Result<Self, StageError> {
         let Artifact::Table(table) = artifact else {
             return Err(StageError::bad_input(name, "expected a scores table, got a file"));
         };
-        let Some(column) = table.column_by_name("score") else {
+        let Some(array) = table.column_by_name(column) else {
             let columns: Vec<_> =
                 table.schema().fields().iter().map(|f| f.name().clone()).collect();
             return Err(StageError::bad_input(
                 name,
-                format!("no `score` column (columns: {})", columns.join(", ")),
+                format!("no `{column}` column (columns: {})", columns.join(", ")),
             ));
         };
-        let Some(scores) = column.as_any().downcast_ref::<Float64Array>() else {
+        let cast;
+        let array = if array.data_type().is_integer() {
+            cast = arrow::compute::cast(array, &DataType::Float64).map_err(StageError::other)?;
+            &cast
+        } else {
+            array
+        };
+        let Some(scores) = array.as_any().downcast_ref::<Float64Array>() else {
             return Err(StageError::bad_input(
                 name,
-                format!("column `score` is {}, expected {}", column.data_type(), DataType::Float64),
+                format!(
+                    "column `{column}` is {}, expected {} (or an integer type)",
+                    array.data_type(),
+                    DataType::Float64
+                ),
             ));
         };
         let mut values = Vec::with_capacity(scores.len());
@@ -50,7 +67,10 @@ impl Series {
                 None => nan_count += 1,
                 Some(v) if v.is_nan() => nan_count += 1,
                 Some(v) if v.is_infinite() => {
-                    return Err(StageError::bad_input(name, format!("row {row}: score is {v}")));
+                    return Err(StageError::bad_input(
+                        name,
+                        format!("row {row}: {column} is {v}"),
+                    ));
                 }
                 Some(v) => values.push(v),
             }
@@ -80,9 +100,13 @@ impl Series {
     }
 }
 
-/// Every connected series: first those named in `order`, in that order, then the others in name
-/// order. A name in `order` that is not connected is an error (most likely a typo).
-pub(crate) fn read_series(ctx: &Context, order: &[String]) -> Result<Vec<Series>, StageError> {
+/// Every connected series (its `column`): first those named in `order`, in that order, then the
+/// others in name order. A name in `order` that is not connected is an error (most likely a typo).
+pub(crate) fn read_series(
+    ctx: &Context,
+    order: &[String],
+    column: &str,
+) -> Result<Vec<Series>, StageError> {
     let connected: Vec<(&str, &Artifact)> = ctx.inputs().collect();
     if connected.is_empty() {
         return Err(StageError::failed("no series connected: connect at least one scores table"));
@@ -110,7 +134,7 @@ pub(crate) fn read_series(ctx: &Context, order: &[String]) -> Result<Vec<Series>
         .map(|name| {
             let artifact = connected.iter().find(|(n, _)| *n == name).map(|(_, a)| *a);
             match artifact {
-                Some(a) => Series::from_artifact(name, a),
+                Some(a) => Series::from_column(name, a, column),
                 None => Err(StageError::MissingInput(name.to_string())),
             }
         })
@@ -239,7 +263,7 @@ pub(crate) mod tests {
         )
         .unwrap();
         let e = error(Series::from_artifact("x", &Artifact::Table(batch)));
-        assert_eq!(e, "input `x`: column `score` is Float32, expected Float64");
+        assert_eq!(e, "input `x`: column `score` is Float32, expected Float64 (or an integer type)");
 
         let schema = Schema::new(vec![Field::new("id", DataType::UInt32, false)]);
         let batch =
@@ -247,6 +271,27 @@ pub(crate) mod tests {
                 .unwrap();
         let e = error(Series::from_artifact("x", &Artifact::Table(batch)));
         assert_eq!(e, "input `x`: no `score` column (columns: id)");
+    }
+
+    /// An integer column (the `components` stage's `voids`) reads as float64, nulls counted.
+    #[test]
+    fn another_column_reads_integers_as_floats() {
+        let schema = Schema::new(vec![
+            Field::new("score", DataType::Float64, false),
+            Field::new("voids", DataType::UInt32, true),
+        ]);
+        let batch = RecordBatch::try_new(
+            Arc::new(schema),
+            vec![
+                Arc::new(Float64Array::from(vec![5.0, 6.0, 7.0])),
+                Arc::new(UInt32Array::from(vec![Some(3), None, Some(4_000_000_000)])),
+            ],
+        )
+        .unwrap();
+        let s = Series::from_column("pg", &Artifact::Table(batch.clone()), "voids").unwrap();
+        assert_eq!((s.values, s.nan_count), (vec![3.0, 4e9], 1));
+        let e = error(Series::from_column("pg", &Artifact::Table(batch), "solids"));
+        assert_eq!(e, "input `pg`: no `solids` column (columns: score, voids)");
     }
 
     #[test]
@@ -257,14 +302,14 @@ pub(crate) mod tests {
         );
         let names = |order: &[&str]| -> Vec<String> {
             let order: Vec<String> = order.iter().map(|s| s.to_string()).collect();
-            read_series(&ctx, &order).unwrap().into_iter().map(|s| s.name).collect()
+            read_series(&ctx, &order, "score").unwrap().into_iter().map(|s| s.name).collect()
         };
         assert_eq!(names(&[]), ["a", "b", "c"]);
         assert_eq!(names(&["c"]), ["c", "a", "b"]);
         assert_eq!(names(&["b", "c", "a"]), ["b", "c", "a"]);
-        let e = error(read_series(&ctx, &["d".to_string()]));
+        let e = error(read_series(&ctx, &["d".to_string()], "score"));
         assert_eq!(e, "`order` names series `d`, which is not connected (connected: a, b, c)");
-        let e = error(read_series(&Context::for_test([], 0), &[]));
+        let e = error(read_series(&Context::for_test([], 0), &[], "score"));
         assert!(e.starts_with("no series connected"), "{e}");
     }
 
