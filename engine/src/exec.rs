@@ -147,11 +147,24 @@ pub fn run(
         pool.in_place_scope(|scope| {
             let (tx, rx) = channel::<Msg>();
             let mut in_flight = 0usize;
+            // The keys of the stages running now, and the ready stages held back because a
+            // running one has their key: two stages with one key (identical kind, parameters
+            // and input bytes) run once, and the second is then a cache hit. Locking the key
+            // twice in one process could deadlock: a worker that waits inside a stage (for its
+            // own parallel work) may pick up the other stage and block on a lock it holds.
+            let mut running_keys: BTreeMap<usize, Digest> = BTreeMap::new();
+            let mut same_key: Vec<usize> = Vec::new();
             loop {
                 while fatal.is_none() {
                     let Some(i) = ready.pop_front() else { break };
-                    slots[i] = Slot::Running;
                     let inputs = input_digests(plan, &slots, i);
+                    let key = key_document(&plan.stages[i], inputs.iter().map(|(k, v)| (k.clone(), v.to_string())).collect()).key();
+                    if running_keys.values().any(|k| *k == key) {
+                        same_key.push(i);
+                        continue;
+                    }
+                    running_keys.insert(i, key);
+                    slots[i] = Slot::Running;
                     let tx = tx.clone();
                     let force = forced.contains(&i);
                     scope.spawn(move |_| {
@@ -174,6 +187,10 @@ pub fn run(
                     Msg::Text { stage, text } => emit(&Event::Message { stage: name(stage), text }),
                     Msg::Finished { stage, outcome } => {
                         in_flight -= 1;
+                        running_keys.remove(&stage);
+                        for held in same_key.drain(..).rev() {
+                            ready.push_front(held);
+                        }
                         match outcome {
                             Outcome::Done { key, status, outputs, started, finished } => {
                                 emit(&Event::Finish {
@@ -190,7 +207,7 @@ pub fn run(
                                 forced.remove(&stage);
                                 for &c in &consumers[stage] {
                                     let deps_done = plan.dependencies(c).iter().all(|d| matches!(slots[*d], Slot::Done { .. }));
-                                    if selected.contains(&c) && matches!(slots[c], Slot::Waiting) && deps_done && !ready.contains(&c) {
+                                    if selected.contains(&c) && matches!(slots[c], Slot::Waiting) && deps_done && !ready.contains(&c) && !same_key.contains(&c) {
                                         ready.push_back(c);
                                     }
                                 }

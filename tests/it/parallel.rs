@@ -119,3 +119,29 @@ fn a_closed_stdout_is_not_a_crash() {
     let r = p.run(&["run", "p.yaml", "--json"]).ok();
     assert!(r.with_status("ran").is_empty());
 }
+
+#[test]
+fn stages_with_one_key_run_once_per_run() {
+    // s1 and s2 are the same computation (kind, parameters, input bytes): one runs, the other
+    // waits for it and is a cache hit; with two workers nothing deadlocks on the key's lock.
+    let p = Project::new();
+    p.file(
+        "p.yaml",
+        "name: twins
+stages:
+  c: { kind: constant, with: { value: 3 } }
+  s1: { kind: sleep, inputs: { input: c.value }, with: { ms: 200 } }
+  s2: { kind: sleep, inputs: { input: c.value }, with: { ms: 200 } }
+  total: { kind: sum, inputs: { x: s1.output, y: s2.output, z: c.value } }
+",
+    );
+    let r = p.run(&["run", "p.yaml", "--json", "--jobs", "2"]).ok();
+    let statuses = r.statuses();
+    let mut twins = [statuses["s1"].as_str(), statuses["s2"].as_str()];
+    twins.sort();
+    assert_eq!(twins, ["cached", "ran"], "{}", r.stdout);
+    assert_eq!(statuses["total"], "ran");
+    let starts = r.events().iter().filter(|e| e["event"] == "start").count();
+    assert_eq!(starts, 3, "c, one twin and total start: {}", r.stdout);
+    assert_eq!(r.keys()["s1"], r.keys()["s2"]);
+}
