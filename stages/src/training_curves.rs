@@ -9,7 +9,7 @@
 //! | mean D output | `d_real` (solid), `d_fake` (dashed), on [0, 1] |
 //! | batch quality | `quality_mean`, with a ±`quality_std` band where the log has it |
 //! | discriminator updates | `d_updated`, as the share of iterations that updated D |
-//! | one per other column | any other numeric or boolean column, under its own name |
+//! | one per other column | any other numeric or boolean column, under its own name (with what it means for the finetune's diagnostics) |
 //!
 //! A panel is drawn when at least one log has its column with a value, so logs of different
 //! versions (a plain log without quality, a finetune log with diagnostic columns added) overlay

@@ -122,8 +122,11 @@ impl Figure {
                 .filter_map(|(log, &color)| curve(log, &name, color, false, window))
                 .collect();
             let boolean = logs.iter().any(|l| l.column(&name).is_some_and(|c| c.boolean));
-            let title =
-                if boolean { format!("{name} (share of the last {share_window})") } else { name };
+            let title = if boolean {
+                format!("{name} (share of the last {share_window})")
+            } else {
+                column_title(&name)
+            };
             panels.extend(Panel::of(title, curves, Vec::new(), boolean.then_some((0.0, 1.0))));
         }
         if panels.is_empty() {
@@ -466,4 +469,17 @@ fn other_columns(logs: &[Log]) -> Vec<String> {
         }
     }
     names
+}
+
+/// A panel's title for a column without a panel of its own: its name, with what it means for
+/// the finetune's diagnostics (`pg_finetune`'s log, stages/gan/src/pg.md).
+fn column_title(name: &str) -> String {
+    let meaning = match name {
+        "quality_d_corr" => "correlation of D(G(z)) with the quality",
+        "effective_batch" => "effective batch size, (sum w)^2 / sum w^2",
+        "weight_mean" => "mean weight",
+        "surrogate_corr" => "correlation of the surrogate's prediction with the quality",
+        _ => return name.to_string(),
+    };
+    format!("{name}: {meaning}")
 }

@@ -27,6 +27,10 @@ fn rows(n: u64, start: u64, quality: bool) -> Vec<LogRow> {
                 d_updated: i % 3 != 0,
                 quality_mean: quality.then(|| 0.0003 + 0.00001 * (t * 0.5).sin()),
                 quality_std: quality.then_some(0.00015),
+                quality_d_corr: quality.then(|| 0.1 * (t * 0.1).sin()),
+                effective_batch: quality.then_some(14.5),
+                weight_mean: quality.then_some(1.0),
+                surrogate_corr: None,
                 seconds: 0.0,
             }
         })
@@ -118,7 +122,19 @@ fn logs_are_read_with_or_without_their_optional_columns() {
     let names: Vec<&str> = log.columns.iter().map(|c| c.name.as_str()).collect();
     assert_eq!(
         names,
-        ["loss_d", "loss_g", "d_real", "d_fake", "d_updated", "quality_mean", "quality_std"]
+        [
+            "loss_d",
+            "loss_g",
+            "d_real",
+            "d_fake",
+            "d_updated",
+            "quality_mean",
+            "quality_std",
+            "quality_d_corr",
+            "effective_batch",
+            "weight_mean",
+            "surrogate_corr"
+        ]
     );
     let updated = log.column("d_updated").unwrap();
     assert!(updated.boolean);
@@ -186,21 +202,27 @@ fn panels_follow_the_columns_the_logs_have() {
     let params = TrainingCurvesParams::default();
     // Plain: both losses, D outputs, D updates.
     assert_eq!(figure(&[("plain", plain_log(30))], &params).panels(), 4);
-    // A finetune adds the quality panel; overlaying a plain log adds nothing.
-    assert_eq!(figure(&[("pg", pg_log(30)), ("plain", plain_log(30))], &params).panels(), 5);
-    // Diagnostic columns a newer log adds get panels of their own.
+    // A finetune adds the quality panel and one per diagnostic with a value (the surrogate's
+    // correlation is null throughout without a surrogate); overlaying a plain log adds nothing.
+    let f = figure(&[("pg", pg_log(30)), ("plain", plain_log(30))], &params);
+    assert_eq!(f.panels(), 5 + 3);
+    let svg = f.svg().unwrap();
+    assert!(svg.contains("effective_batch: effective batch size"), "a diagnostic's meaning");
+    assert!(svg.contains("quality_d_corr: correlation of D(G(z)) with the quality"));
+    assert!(!svg.contains("surrogate_corr"), "an all-null column has no panel");
+    // Columns a newer log adds get panels of their own, under their names.
     let base = pg_log(30);
     let mut fields: Vec<Field> = base.schema().fields().iter().map(|f| (**f).clone()).collect();
-    fields.push(Field::new("effective_batch", DataType::UInt64, false));
+    fields.push(Field::new("grasps_tried", DataType::UInt64, false));
     fields.push(Field::new("weights_clipped", DataType::Boolean, false));
     let mut columns = base.columns().to_vec();
     columns.push(Arc::new(UInt64Array::from((0..30).map(|i| 16 - i % 3).collect::<Vec<u64>>())));
     columns.push(Arc::new(BooleanArray::from((0..30).map(|i| i % 2 == 0).collect::<Vec<_>>())));
     let wider = RecordBatch::try_new(Arc::new(Schema::new(fields)), columns).unwrap();
     let f = figure(&[("pg", wider), ("plain", plain_log(30))], &params);
-    assert_eq!(f.panels(), 7);
+    assert_eq!(f.panels(), 5 + 3 + 2);
     let svg = f.svg().unwrap();
-    assert!(svg.contains("effective_batch"), "generic panel title");
+    assert!(svg.contains("grasps_tried"), "generic panel title");
     assert!(svg.contains("weights_clipped (share of the last 25)"));
 }
 
