@@ -64,7 +64,8 @@ fn main() {
         mbd_kernel_dim: 4,
         d_first_batch_norm: false,
     };
-    let config = TrainConfig { batch_size: 16, lr_g: 0.001, lr_d: 0.0002, ..TrainConfig::default() };
+    let config =
+        TrainConfig { batch_size: 16, lr_g: 0.001, lr_d: 0.0002, ..TrainConfig::default() };
     let mut t = Trainer::new(arch, seed, &config, gan::Device::Cpu).expect("model");
     for _ in 0..pretrain {
         t.train_step(&data, &config).expect("pretrain");

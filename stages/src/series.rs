@@ -67,10 +67,7 @@ impl Series {
                 None => nan_count += 1,
                 Some(v) if v.is_nan() => nan_count += 1,
                 Some(v) if v.is_infinite() => {
-                    return Err(StageError::bad_input(
-                        name,
-                        format!("row {row}: {column} is {v}"),
-                    ));
+                    return Err(StageError::bad_input(name, format!("row {row}: {column} is {v}")));
                 }
                 Some(v) => values.push(v),
             }
@@ -263,7 +260,10 @@ pub(crate) mod tests {
         )
         .unwrap();
         let e = error(Series::from_artifact("x", &Artifact::Table(batch)));
-        assert_eq!(e, "input `x`: column `score` is Float32, expected Float64 (or an integer type)");
+        assert_eq!(
+            e,
+            "input `x`: column `score` is Float32, expected Float64 (or an integer type)"
+        );
 
         let schema = Schema::new(vec![Field::new("id", DataType::UInt32, false)]);
         let batch =
