@@ -194,7 +194,7 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     // with every tiny quality equal, `pg` and `plain` make the same checkpoint, so one branch's
     // samples and scores are cached).
     assert_eq!(first.statuses().len(), 1 + 3 * 10 + 1, "{}", first.stdout);
-    assert!(first.with_status("ran").len() >= 1 + 3 * 6 + 1, "{}", first.stdout);
+    assert!(first.with_status("ran").len() >= 2 + 3 * 6, "{}", first.stdout);
     assert!(first.statuses().values().all(|s| s == "ran" || s == "cached"));
     assert!(p.run(&args).ok().with_status("ran").is_empty());
     let table = read_table(&p.join("results/quick-seeds/compare.parquet"));

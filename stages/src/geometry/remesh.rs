@@ -194,7 +194,7 @@ mod tests {
                 let mut s = 1000 + i as u64;
                 for v in g.as_mut_slice() {
                     s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                    *v = if (s >> 33) % 32 == 0 { 1.0 } else { 0.0 };
+                    *v = if (s >> 33).is_multiple_of(32) { 1.0 } else { 0.0 };
                 }
                 (i, g)
             })
