@@ -23,6 +23,7 @@ use cache::{Cache, CacheError, Digest};
 use engine::plan::show_input_name;
 use engine::{failure, Artifact, ArtifactType, Form, Plan, Registry, StageState};
 use serde_json::Value;
+use stages::figure::Drawing;
 use stages::training_curves::{Figure, Log, TrainingCurvesParams};
 
 use crate::cli::CacheArgs;

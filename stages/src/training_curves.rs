@@ -32,6 +32,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::artifacts::{FIGURE, LOG, SVG};
+use crate::figure::Drawing;
 
 pub use draw::Figure;
 

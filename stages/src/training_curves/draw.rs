@@ -7,7 +7,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::{moving_average, Log, TrainingCurvesParams, BOOLEAN_WINDOW};
-use crate::figure::{drawing_failed, encode_png, format_tick, series_color};
+use crate::figure::{format_tick, series_color, Drawing};
 use engine::StageError;
 
 /// Columns with a panel of their own design; every other column gets a plain panel.
@@ -167,34 +167,6 @@ impl Figure {
         self.panels.len()
     }
 
-    /// The figure's size in pixels.
-    pub fn size(&self) -> (u32, u32) {
-        (self.width, self.header_height() + self.panel_height * self.panels.len() as u32)
-    }
-
-    /// The figure as PNG bytes (8-bit RGB, no timestamps or other varying chunks).
-    pub fn png(&self) -> Result<Vec<u8>, StageError> {
-        let (w, h) = self.size();
-        let mut rgb = vec![0u8; w as usize * h as usize * 3];
-        {
-            let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-            self.draw(&root).map_err(|e| drawing_failed("PNG", e))?;
-            root.present().map_err(|e| drawing_failed("PNG", e))?;
-        }
-        encode_png(&rgb, w, h)
-    }
-
-    /// The figure as an SVG document.
-    pub fn svg(&self) -> Result<String, StageError> {
-        let mut out = String::new();
-        {
-            let root = SVGBackend::with_string(&mut out, self.size()).into_drawing_area();
-            self.draw(&root).map_err(|e| drawing_failed("SVG", e))?;
-            root.present().map_err(|e| drawing_failed("SVG", e))?;
-        }
-        Ok(out)
-    }
-
     fn scale(&self) -> f64 {
         f64::from(self.width) / 960.0
     }
@@ -229,6 +201,51 @@ impl Figure {
         let note_row =
             if self.note.is_empty() || x + text_width(&self.note) <= right { row } else { row + 1 };
         HeaderLayout { entries, note_row, rows: note_row + 1 }
+    }
+
+    /// The title, one legend entry per log, and the moving-average note.
+    fn draw_header<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+        scale: f64,
+    ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+        let px = |v: f64| (v * scale).round().max(1.0);
+        let mut y = px(8.0) as i32;
+        if !self.title.is_empty() {
+            let style = TextStyle::from(("sans-serif", px(22.0)).into_font())
+                .pos(Pos::new(HPos::Center, VPos::Top));
+            area.draw(&Text::new(self.title.as_str(), (self.width as i32 / 2, y), style))?;
+            y += px(36.0) as i32;
+        }
+        let font = TextStyle::from(("sans-serif", px(14.0)).into_font());
+        let layout = self.header_layout();
+        let row_y = |row: usize| y + row as i32 * px(24.0) as i32;
+        let swatch = px(26.0) as i32;
+        for ((label, color), &(x, row)) in self.legend.iter().zip(&layout.entries) {
+            let top = row_y(row);
+            let mid = top + px(8.0) as i32;
+            area.draw(&PathElement::new(
+                vec![(x, mid), (x + swatch, mid)],
+                color.stroke_width(px(3.0) as u32),
+            ))?;
+            area.draw(&Text::new(
+                label.as_str(),
+                (x + swatch + px(6.0) as i32, top),
+                font.clone(),
+            ))?;
+        }
+        if !self.note.is_empty() {
+            let style = font.color(&RGBColor(90, 90, 90)).pos(Pos::new(HPos::Right, VPos::Top));
+            let right = self.width as i32 - px(24.0) as i32;
+            area.draw(&Text::new(self.note.as_str(), (right, row_y(layout.note_row)), style))?;
+        }
+        Ok(())
+    }
+}
+
+impl Drawing for Figure {
+    fn size(&self) -> (u32, u32) {
+        (self.width, self.header_height() + self.panel_height * self.panels.len() as u32)
     }
 
     fn draw<DB: DrawingBackend>(
@@ -295,45 +312,6 @@ impl Figure {
                     draw_line(&mut chart, segment, style, curve.dashed, scale)?;
                 }
             }
-        }
-        Ok(())
-    }
-
-    /// The title, one legend entry per log, and the moving-average note.
-    fn draw_header<DB: DrawingBackend>(
-        &self,
-        area: &DrawingArea<DB, Shift>,
-        scale: f64,
-    ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-        let px = |v: f64| (v * scale).round().max(1.0);
-        let mut y = px(8.0) as i32;
-        if !self.title.is_empty() {
-            let style = TextStyle::from(("sans-serif", px(22.0)).into_font())
-                .pos(Pos::new(HPos::Center, VPos::Top));
-            area.draw(&Text::new(self.title.as_str(), (self.width as i32 / 2, y), style))?;
-            y += px(36.0) as i32;
-        }
-        let font = TextStyle::from(("sans-serif", px(14.0)).into_font());
-        let layout = self.header_layout();
-        let row_y = |row: usize| y + row as i32 * px(24.0) as i32;
-        let swatch = px(26.0) as i32;
-        for ((label, color), &(x, row)) in self.legend.iter().zip(&layout.entries) {
-            let top = row_y(row);
-            let mid = top + px(8.0) as i32;
-            area.draw(&PathElement::new(
-                vec![(x, mid), (x + swatch, mid)],
-                color.stroke_width(px(3.0) as u32),
-            ))?;
-            area.draw(&Text::new(
-                label.as_str(),
-                (x + swatch + px(6.0) as i32, top),
-                font.clone(),
-            ))?;
-        }
-        if !self.note.is_empty() {
-            let style = font.color(&RGBColor(90, 90, 90)).pos(Pos::new(HPos::Right, VPos::Top));
-            let right = self.width as i32 - px(24.0) as i32;
-            area.draw(&Text::new(self.note.as_str(), (right, row_y(layout.note_row)), style))?;
         }
         Ok(())
     }

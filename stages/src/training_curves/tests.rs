@@ -12,7 +12,7 @@ use plotters::style::RGBColor;
 
 use super::*;
 use crate::artifacts::log::log_table;
-use crate::figure::series_color;
+use crate::figure::{series_color, Drawing};
 
 fn rows(n: u64, start: u64, quality: bool) -> Vec<LogRow> {
     (0..n)
