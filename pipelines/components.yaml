@@ -1,6 +1,7 @@
 # The paper's experiment 4.2: a 3D-DCGAN trained on voxelized KIT object models, then
 # finetuned by policy gradient to MINIMIZE the number of connected components of the remeshed
-# sample, against a plain continuation from the same checkpoint.
+# sample, against a plain continuation from the same checkpoint (the same finetune with constant
+# weights).
 #
 # The KIT object models (Kasper, Xue, Dillmann, IJRR 2012; the 800-face versions shipped with
 # Dex-Net) are expected in data/kit/ (OBJ files); point elsewhere with
@@ -31,9 +32,11 @@ stages:
     inputs: { checkpoint: gan.checkpoint, data: data.voxels }
     with: { iterations: 500, batch_size: 64, objective: minimize, quality: { kind: components } }
   plain:
-    kind: train_gan
-    inputs: { data: data.voxels, resume: gan.checkpoint }
-    with: { iterations: 500, batch_size: 64 }
+    # The control: the same finetune with constant weights (same update order, same draws, the
+    # quality still computed and logged); the weights are the only difference from `pg`.
+    kind: pg_finetune
+    inputs: { checkpoint: gan.checkpoint, data: data.voxels }
+    with: { iterations: 500, batch_size: 64, objective: minimize, weights: constant, quality: { kind: components } }
   sample_pg:
     kind: sample
     inputs: { checkpoint: pg.checkpoint }
@@ -65,20 +68,41 @@ stages:
     kind: summary
     inputs: { pg: quality_pg.scores, plain: quality_plain.scores }
     with: { reference: plain }
+  # The components split into solid pieces and enclosed voids (the sign of each surface's
+  # enclosed volume; solids + voids = components).
+  stats_solids:
+    kind: summary
+    inputs: { pg: quality_pg.scores, plain: quality_plain.scores }
+    with: { reference: plain, column: solids }
+  stats_voids:
+    kind: summary
+    inputs: { pg: quality_pg.scores, plain: quality_plain.scores }
+    with: { reference: plain, column: voids }
   render_pg:
     kind: render
     inputs: { meshes: mesh_pg.meshes }
   render_plain:
     kind: render
     inputs: { meshes: mesh_plain.meshes }
+  curves:
+    kind: training_curves
+    inputs: { pg: pg.log, plain: plain.log }
+    with:
+      title: "After the branch point: PG finetune against plain continuation"
+      moving_average: 25
+      labels: { pg: "PG finetune (minimize)", plain: "plain continuation" }
 outputs:
   hist.figure: results/components/histogram.png
   hist.svg: results/components/histogram.svg
   hist.bins: results/components/bins.parquet
   stats.summary: results/components/summary.parquet
+  stats_solids.summary: results/components/summary_solids.parquet
+  stats_voids.summary: results/components/summary_voids.parquet
   quality_pg.scores: results/components/scores_pg.parquet
   quality_plain.scores: results/components/scores_plain.parquet
   render_pg.figure: results/components/samples_pg.png
   render_plain.figure: results/components/samples_plain.png
+  curves.figure: results/components/curves.png
+  curves.svg: results/components/curves.svg
   pg.log: results/components/log_pg.parquet
   plain.log: results/components/log_plain.parquet

@@ -1,7 +1,7 @@
 # The quick experiment (pipelines/quick.yaml) replicated over 3 seeds, read with a `compare`
-# stage: per seed the PG finetune's shift against the plain continuation in plain-std units
-# (Welch's t, Mann–Whitney), and the mean shift over the seeds with a bootstrap 95% interval,
-# as a table and a forest plot. Minutes on a 2-core CPU (3× the quick run).
+# stage: per seed the PG finetune's shift against the plain continuation (the same finetune with
+# constant weights) in plain-std units (Welch's t, Mann–Whitney), and the mean shift over the
+# seeds with a bootstrap 95% interval, as a table and a forest plot. Minutes on a 2-core CPU (3× the quick run).
 #
 #   pipeline run pipelines/quick-seeds.yaml                 # results in results/quick-seeds/
 #   pipeline run pipelines/quick-seeds.yaml --set gan.matrix.seed=[1,2,3,4,5]   # 2 more seeds
@@ -36,19 +36,11 @@ stages:
     inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
     with: { iterations: 100, batch_size: 16, lr_g: 0.001, lr_d: 0.0002, objective: minimize, quality: { kind: grasp } }
   plain:
-    kind: train_gan
-    inputs: { data: prior.voxels, resume: gan.checkpoint }
-    with:
-      iterations: 100
-      batch_size: 16
-      z_dim: 32
-      g_widths: [32, 16, 8]
-      d_widths: [8, 16, 32]
-      mbd_kernels: 16
-      mbd_kernel_dim: 4
-      lr_g: 0.001
-      lr_d: 0.0002
-      d_first_batch_norm: false
+    # The control: the same finetune with constant weights (same update order, same draws, the
+    # quality still computed and logged); the weights are the only difference from `pg`.
+    kind: pg_finetune
+    inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
+    with: { iterations: 100, batch_size: 16, lr_g: 0.001, lr_d: 0.0002, objective: minimize, weights: constant, quality: { kind: grasp } }
   sample_pg:
     kind: sample
     inputs: { checkpoint: pg.checkpoint }
@@ -69,6 +61,13 @@ stages:
   quality_plain:
     kind: grasp_quality
     inputs: { meshes: mesh_plain.meshes }
+  curves:
+    kind: training_curves
+    inputs: { pg: pg.log, plain: plain.log }
+    with:
+      title: "After the branch point: PG finetune against plain continuation (quick run)"
+      moving_average: 10
+      labels: { pg: "PG finetune (minimize)", plain: "plain continuation" }
   effect:
     kind: compare
     inputs: { treatment: "quality_pg.scores[*]", control: "quality_plain.scores[*]" }
@@ -83,5 +82,6 @@ outputs:
   effect.svg: results/quick-seeds/forest.svg
   quality_pg.scores[*]: results/quick-seeds/scores_pg.parquet
   quality_plain.scores[*]: results/quick-seeds/scores_plain.parquet
+  curves.figure: results/quick-seeds/curves_{seed}.png
   pg.log: results/quick-seeds/log_pg_{seed}.parquet
   plain.log: results/quick-seeds/log_plain_{seed}.parquet

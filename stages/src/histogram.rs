@@ -120,7 +120,7 @@ impl StageKind for Histogram {
     }
 
     fn run(params: &HistogramParams, ctx: &Context) -> Result<Outputs, StageError> {
-        let series = read_series(ctx, &params.order)?;
+        let series = read_series(ctx, &params.order, "score")?;
         if let Some(name) = params.labels.keys().find(|k| !series.iter().any(|s| &s.name == *k)) {
             let all: Vec<_> = series.iter().map(|s| s.name.as_str()).collect();
             return Err(StageError::failed(format!(

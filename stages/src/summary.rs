@@ -2,6 +2,9 @@
 //! each series against a reference series in units of the reference's standard deviation (the
 //! paper's "−0.5 std").
 //!
+//! The series are the `score` columns of the scores tables, or the column that `column` names
+//! (float64 or integer, such as the `components` stage's `solids` and `voids`).
+//!
 //! Definitions, fixed here because they are part of the output:
 //! - `n`: finite scores; `nan_count`: NaN or null scores, dropped before anything is computed.
 //! - `mean`: the arithmetic mean; `std`: the *sample* standard deviation (divisor n − 1), null
@@ -41,11 +44,14 @@ pub struct SummaryParams {
     /// Equal-width bins over [min, max] whose most populated one gives the mode of a series that
     /// is not integer-valued (its center is reported).
     pub mode_bins: u32,
+    /// The column of each scores table that is summarized: `score`, or another float64 or
+    /// integer column (the `components` stage's `solids` or `voids`).
+    pub column: String,
 }
 
 impl Default for SummaryParams {
     fn default() -> Self {
-        Self { reference: None, order: Vec::new(), mode_bins: 30 }
+        Self { reference: None, order: Vec::new(), mode_bins: 30, column: "score".into() }
     }
 }
 
@@ -71,6 +77,9 @@ impl StageKind for Summary {
         if params.mode_bins == 0 {
             return Err(ParamError::new("mode_bins", "must be at least 1"));
         }
+        if params.column.is_empty() {
+            return Err(ParamError::new("column", "must name a column"));
+        }
         if params.reference.as_deref() == Some("") {
             return Err(ParamError::new("reference", "must name a series"));
         }
@@ -78,7 +87,7 @@ impl StageKind for Summary {
     }
 
     fn run(params: &SummaryParams, ctx: &Context) -> Result<Outputs, StageError> {
-        let series = read_series(ctx, &params.order)?;
+        let series = read_series(ctx, &params.order, &params.column)?;
         let stats: Vec<Stats> =
             series.iter().map(|s| Stats::of(s, params.mode_bins as usize)).collect();
         let reference = match &params.reference {
@@ -320,6 +329,45 @@ mod tests {
         assert!(column(&t, "std").is_valid(1));
     }
 
+    /// `column: voids` summarizes the `components` stage's integer `voids` column.
+    #[test]
+    fn another_column_is_summarized_as_float64() {
+        use arrow::array::UInt32Array;
+        use arrow::datatypes::{Field, Schema};
+        let table = |score: Vec<f64>, voids: Vec<u32>| {
+            let schema = Schema::new(vec![
+                Field::new("score", DataType::Float64, false),
+                Field::new("voids", DataType::UInt32, false),
+            ]);
+            let columns: Vec<ArrayRef> =
+                vec![Arc::new(Float64Array::from(score)), Arc::new(UInt32Array::from(voids))];
+            Artifact::Table(RecordBatch::try_new(Arc::new(schema), columns).unwrap())
+        };
+        let ctx = Context::for_test(
+            [
+                ("pg".to_string(), table(vec![9.0, 9.0, 9.0], vec![1, 2, 6])),
+                ("plain".to_string(), table(vec![1.0, 2.0, 3.0], vec![2, 4, 6])),
+            ],
+            0,
+        );
+        let params = SummaryParams {
+            reference: Some("plain".into()),
+            column: "voids".into(),
+            ..Default::default()
+        };
+        let t = match Summary::run(&params, &ctx).unwrap().remove("summary") {
+            Some(Artifact::Table(t)) => t,
+            other => panic!("expected a table, got {other:?}"),
+        };
+        assert_eq!(column(&t, "mean").values().to_vec(), [3.0, 4.0]);
+        assert_eq!(column(&t, "median").values().to_vec(), [2.0, 4.0]);
+        // plain: sample std 2; pg's shift (3 − 4) / 2.
+        assert_eq!(column(&t, "shift_std").value(0), -0.5);
+        let missing = SummaryParams { column: "solids".into(), ..Default::default() };
+        let e = Summary::run(&missing, &ctx).unwrap_err().to_string();
+        assert_eq!(e, "input `pg`: no `solids` column (columns: score, voids)");
+    }
+
     #[test]
     fn errors_name_the_series() {
         let params = SummaryParams { reference: Some("plian".into()), ..Default::default() };
@@ -338,7 +386,10 @@ mod tests {
         registry.register::<Summary>();
         let stage: &dyn Stage = registry.get("summary").unwrap();
         let resolved = stage.resolve(&serde_json::json!({})).unwrap();
-        assert_eq!(resolved, serde_json::json!({"reference": null, "order": [], "mode_bins": 30}));
+        assert_eq!(
+            resolved,
+            serde_json::json!({"reference": null, "order": [], "mode_bins": 30, "column": "score"})
+        );
         let e = stage.resolve(&serde_json::json!({"mode_bins": 0})).unwrap_err();
         assert_eq!(e.path, "mode_bins");
         let e = stage.resolve(&serde_json::json!({"referense": "pg"})).unwrap_err();

@@ -10,6 +10,7 @@ mod parallel;
 mod parquet;
 mod pipelines;
 mod remote;
+mod report;
 mod resume;
 mod services;
 mod slurm;

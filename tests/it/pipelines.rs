@@ -5,6 +5,9 @@
 use std::path::Path;
 use std::process::Command;
 
+use arrow::array::Array;
+
+use crate::report;
 use crate::support::{read_table, Project};
 
 #[test]
@@ -20,7 +23,14 @@ fn every_shipped_pipeline_checks() {
         files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
     assert_eq!(
         names,
-        ["components.yaml", "grasp.yaml", "quick-seeds.yaml", "quick.yaml", "video-data.yaml"]
+        [
+            "components.yaml",
+            "grasp.yaml",
+            "quick-seeds.yaml",
+            "quick-variants.yaml",
+            "quick.yaml",
+            "video-data.yaml"
+        ]
     );
     // The pipelines of recorded experiments that are not a shipped file with `--set`.
     let recorded: Vec<_> = std::fs::read_dir(root.join("docs/results"))
@@ -50,26 +60,25 @@ fn every_shipped_pipeline_checks() {
 fn tiny_settings(extra: &[&str]) -> Vec<String> {
     let net =
         ["g_widths=[4,4,4]", "d_widths=[4,4,4]", "z_dim=4", "mbd_kernels=2", "mbd_kernel_dim=2"];
-    let mut sets: Vec<String> = Vec::new();
-    for stage in ["gan", "plain"] {
-        sets.extend(net.iter().map(|kv| format!("{stage}.{kv}")));
-        sets.push(format!("{stage}.batch_size=2"));
+    let mut sets: Vec<String> = net.iter().map(|kv| format!("gan.{kv}")).collect();
+    // `pg` and `plain` (the same finetune with constant weights) continue `gan`'s checkpoint.
+    sets.extend(["gan.batch_size=2", "gan.iterations=2"].map(String::from));
+    for stage in ["pg", "plain"] {
+        sets.extend([format!("{stage}.iterations=2"), format!("{stage}.batch_size=2")]);
     }
-    // `plain` resumes from `gan` and runs its iterations on top.
-    sets.extend(["gan.iterations=2", "plain.iterations=2"].map(String::from));
-    sets.extend(
-        ["pg.iterations=2", "pg.batch_size=2", "sample_pg.count=3", "sample_plain.count=3"]
-            .map(String::from),
-    );
+    sets.extend(["sample_pg.count=3", "sample_plain.count=3"].map(String::from));
     sets.extend(extra.iter().map(|s| s.to_string()));
     sets.into_iter().flat_map(|s| ["--set".to_string(), s]).collect()
 }
 
-/// The grasp pipelines' quality settings for tiny runs: 8 prior objects, 2 grasps × 3 samples.
-const TINY_GRASP: [&str; 7] = [
+/// The grasp pipelines' quality settings for tiny runs: 8 prior objects, 2 grasps × 3 samples
+/// (both branches are `pg_finetune` with a grasp quality).
+const TINY_GRASP: [&str; 9] = [
     "prior.count=8",
     "pg.quality.grasp.grasps=2",
     "pg.quality.grasp.samples=3",
+    "plain.quality.grasp.grasps=2",
+    "plain.quality.grasp.samples=3",
     "quality_pg.grasps=2",
     "quality_pg.samples=3",
     "quality_plain.grasps=2",
@@ -85,7 +94,12 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
     args.extend(sets.iter().map(String::as_str));
     let first = p.run(&args);
     assert_eq!(first.code, 0, "{file}: {}\n{}", first.stderr, first.stdout);
-    assert!(first.with_status("ran").len() > 10, "{file}: {}", first.stdout);
+    // With a tiny GAN every quality can be equal (all weights 1), so `pg` and `plain` can make
+    // identical checkpoints whose downstream keys then coincide: one branch runs, one is cached.
+    let executed = first.statuses().values().filter(|s| *s == "ran" || *s == "cached").count();
+    assert_eq!(executed, first.statuses().len(), "{file}: {}", first.stdout);
+    assert!(first.with_status("ran").len() > 8, "{file}: {}", first.stdout);
+    assert!(executed > 10, "{file}: {}", first.stdout);
     let second = p.run(&args);
     assert_eq!(second.code, 0, "{file}: {}", second.stderr);
     assert!(second.with_status("ran").is_empty(), "{file} second run: {}", second.stdout);
@@ -108,6 +122,31 @@ fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
         assert_eq!(t.num_rows(), 3, "{scores}");
         assert!(t.column_by_name("score").is_some(), "{scores}");
     }
+    // Both branches are the finetune: both logs have the batch quality and the diagnostics.
+    for log in ["log_pg", "log_plain"] {
+        let t = read_table(&p.join(&format!("{results}/{log}.parquet")));
+        for c in ["quality_mean", "quality_std", "quality_d_corr", "effective_batch", "weight_mean"]
+        {
+            assert!(t.column_by_name(c).is_some(), "{log} lacks {c}");
+        }
+        assert_eq!(t.column_by_name("quality_mean").unwrap().null_count(), 0, "{log}");
+    }
+    let curves = std::fs::read(p.join(&format!("{results}/curves.png"))).unwrap();
+    assert_eq!(&curves[..8], b"\x89PNG\r\n\x1a\n");
+    // The report of the run: every stage fresh, every figure inline, the logs as curves.
+    let mut report_args: Vec<&str> = vec![file];
+    report_args.extend(sets.iter().map(String::as_str));
+    let r = report::check(p, &report_args);
+    assert!(r.states.values().all(|s| s == "fresh"), "{file}: {:?}", r.states);
+    let alts: Vec<&str> = r.images.iter().map(|(alt, ..)| alt.as_str()).collect();
+    for figure in ["hist.figure", "render_pg.figure", "render_plain.figure", "curves.figure"] {
+        assert!(alts.contains(&figure), "{file}: no {figure} in {alts:?}");
+    }
+    for log in ["gan.log", "pg.log", "plain.log"] {
+        assert!(alts.contains(&format!("training curves of {log}").as_str()), "{file}: {log}");
+    }
+    assert!(r.texts["stats"].contains("2 rows × 10 columns"), "{}", r.texts["stats"]);
+    assert!(r.bytes < 5 << 20, "{file}: the report is {} bytes", r.bytes);
 }
 
 #[test]
@@ -150,10 +189,12 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     let mut args: Vec<&str> = vec!["run", file, "--json"];
     args.extend(sets.iter().map(String::as_str));
     let first = p.run(&args).ok();
-    // prior, then 3 instances of each of the 9 stages of a chain, then the comparison (a tiny
-    // GAN can give two instances identical samples, whose downstream keys then coincide).
-    assert_eq!(first.statuses().len(), 1 + 3 * 9 + 1, "{}", first.stdout);
-    assert!(first.with_status("ran").len() > 20, "{}", first.stdout);
+    // prior, then 3 instances of each of the 10 stages that follow gan, then the comparison (a
+    // tiny GAN can give two instances identical samples, whose downstream keys then coincide;
+    // with every tiny quality equal, `pg` and `plain` make the same checkpoint, so one branch's
+    // samples and scores are cached).
+    assert_eq!(first.statuses().len(), 1 + 3 * 10 + 1, "{}", first.stdout);
+    assert!(first.with_status("ran").len() >= 2 + 3 * 6, "{}", first.stdout);
     assert!(first.statuses().values().all(|s| s == "ran" || s == "cached"));
     assert!(p.run(&args).ok().with_status("ran").is_empty());
     let table = read_table(&p.join("results/quick-seeds/compare.parquet"));
@@ -164,6 +205,24 @@ fn tiny_quick_seeds_pipeline_compares_over_its_seeds() {
     assert_eq!(scores.num_rows(), 9);
     assert!(scores.column_by_name("seed").is_some());
     assert!(p.join("results/quick-seeds/log_pg_3.parquet").exists());
+    assert!(p.join("results/quick-seeds/curves_2.png").exists());
+    // The report puts the comparison first, then the instances of each stage together.
+    let mut report_args = vec![file];
+    report_args.extend(sets.iter().map(String::as_str));
+    let r = report::check(&p, &report_args);
+    assert_eq!(r.order.len(), 32);
+    assert_eq!(r.order[..2], ["effect", "prior"]);
+    assert_eq!(r.order[2..5], ["gan@seed=1", "gan@seed=2", "gan@seed=3"]);
+    assert!(r.states.values().all(|s| s == "fresh"), "{:?}", r.states);
+    let alts: Vec<&str> = r.images.iter().map(|(alt, ..)| alt.as_str()).collect();
+    assert!(alts.contains(&"effect.figure"), "{alts:?}");
+    assert!(alts.contains(&"curves@seed=3.figure"), "{alts:?}");
+    assert!(r.texts["effect"].contains("4 rows"), "{}", r.texts["effect"]);
+    let html = std::fs::read_to_string(p.join("report.html")).unwrap();
+    assert!(
+        html.contains("<h2>gan <span class=\"kind\">train_gan · 3 instances over seed</span></h2>")
+    );
+    assert!(html.find("Comparisons").unwrap() < html.find("Every stage").unwrap());
 }
 
 #[test]
@@ -196,4 +255,68 @@ fn tiny_video_data_pipeline_runs_end_to_end_twice() {
         assert_eq!(columns, ["seq_id", "t", "split", "image", "state", "action", "objects"]);
         assert_eq!(t.schema_ref().metadata()["split"], split);
     }
+}
+
+/// Issue #13's byte-identity: the shipped plain branch (`pg_finetune` with `weights: constant`),
+/// run by the engine with 1 and with 2 worker threads, makes the checkpoint of the unweighted
+/// loop −(1/m) Σ log D(G(z)) (the weighting code bypassed), computed here through the `gan`
+/// crate from the `gan` stage's checkpoint and the prior. (The kind it replaces, `train_gan`
+/// resumed, is another loop, D first and gated, so no byte-identity with it exists; no shipped
+/// pipeline runs it as the plain branch any more.)
+#[test]
+fn the_plain_branch_is_the_unweighted_finetune_at_any_thread_count() {
+    use gan::{Checkpoint, Dataset, PgOptions, PgState, TrainConfig, Trainer, Weights};
+    use stages::artifacts::voxels::Voxels;
+
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("pipelines/quick.yaml")).unwrap();
+    let seed: u64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("seed: "))
+        .expect("quick.yaml sets its seed")
+        .trim()
+        .parse()
+        .unwrap();
+    let mut extra = TINY_GRASP.to_vec();
+    extra.push("plain.iterations=3");
+    let sets = tiny_settings(&extra);
+    let export = |p: &Project, artifact: &str, out: &str| {
+        let mut args = vec!["export", "quick.yaml", artifact, "-o", out];
+        args.extend(sets.iter().map(String::as_str));
+        p.run(&args).ok();
+        p.join(out)
+    };
+    let mut checkpoints = Vec::new();
+    for jobs in ["1", "2"] {
+        let p = Project::new();
+        p.file("quick.yaml", &text);
+        let mut args = vec!["run", "quick.yaml", "--json", "--only", "plain", "--jobs", jobs];
+        args.extend(sets.iter().map(String::as_str));
+        p.run(&args).ok();
+        let plain = std::fs::read(export(&p, "plain.checkpoint", "plain.safetensors")).unwrap();
+        let gan = std::fs::read(export(&p, "gan.checkpoint", "gan.safetensors")).unwrap();
+        let prior = read_table(&export(&p, "prior.voxels", "prior.parquet"));
+        checkpoints.push((plain, gan, prior));
+    }
+    let (plain, gan, prior) = &checkpoints[0];
+    assert!(*plain == checkpoints[1].0, "1 and 2 worker threads make different checkpoints");
+
+    let Voxels::Occupancy { resolution, grids } = Voxels::from_table(prior).unwrap() else {
+        panic!("the CSG prior is occupancy grids");
+    };
+    let densities: Vec<f32> =
+        grids.iter().flat_map(|(_, g)| g.as_slice().iter().map(|&b| b as u8 as f32)).collect();
+    let data = Dataset::from_densities(resolution, densities).unwrap();
+    let ck = Checkpoint::from_bytes(gan).unwrap();
+    // The stage's optimizer settings as quick.yaml and the tiny settings give them.
+    let config = TrainConfig { batch_size: 2, lr_g: 0.001, lr_d: 0.0002, ..TrainConfig::default() };
+    let mut t = Trainer::from_checkpoint(&ck, seed, &config, gan::Device::Cpu).unwrap();
+    let opts = PgOptions { weights: Weights::Bypass, ..PgOptions::default() };
+    let mut state = PgState::default();
+    for _ in 0..3 {
+        t.pg_step(&data, &config, &opts, &mut state, &|_, _| 0.0).unwrap();
+    }
+    let oracle = t.checkpoint().unwrap().to_bytes().unwrap();
+    assert_eq!(Checkpoint::from_bytes(plain).unwrap().iteration, ck.iteration + 3);
+    assert!(*plain == oracle, "the plain branch is not the unweighted loop");
 }

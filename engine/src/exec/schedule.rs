@@ -7,10 +7,11 @@ use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use cache::{CacheError, Digest, Store};
 
 use crate::event::{Event, Status, SummaryStage};
-use crate::exec::job::{Job, JobOutcome};
+use crate::exec::job::{now_unix, Job, JobOutcome};
 use crate::exec::local::{Executor, Message, Report};
 use crate::exec::outputs::{gathered_output, write_output};
 use crate::exec::{ExecError, RunOptions, RunReport};
+use crate::failure::{self, Failure};
 use crate::fresh::ref_name;
 use crate::plan::Plan;
 
@@ -37,6 +38,13 @@ struct State<'p, 'r> {
     consumers: Vec<BTreeSet<usize>>,
     ready: VecDeque<usize>,
     fatal: Option<CacheError>,
+    /// The keys of the jobs submitted and not yet finished, and the ready stages held back
+    /// because one of those has their key: two stages with one key (identical kind, parameters
+    /// and input bytes) run once, and the second is then a cache hit. Submitting both could
+    /// deadlock a local run: a worker that waits inside a stage (for its own parallel work) may
+    /// pick up the other job and block on the lease its outer frame holds.
+    running_keys: BTreeMap<usize, Digest>,
+    same_key: Vec<usize>,
 }
 
 /// Runs every selected stage of `plan` through `executor`, then writes `outputs:`.
@@ -68,17 +76,27 @@ pub fn drive(
         consumers,
         ready,
         fatal: None,
+        running_keys: BTreeMap::new(),
+        same_key: Vec::new(),
     };
     let mut output_errors;
     loop {
         loop {
             while state.fatal.is_none() {
                 let Some(i) = state.ready.pop_front() else { break };
-                state.slots[i] = Slot::Running;
                 let digests = input_digests(plan, &state.slots, i);
                 let force = state.forced.contains(&i);
                 match Job::for_stage(plan, i, &digests, force, options.save_every) {
-                    Some(job) => executor.submit(i, job),
+                    Some(job) => {
+                        let key = job.key();
+                        if state.running_keys.values().any(|k| *k == key) {
+                            state.same_key.push(i);
+                            continue;
+                        }
+                        state.running_keys.insert(i, key);
+                        state.slots[i] = Slot::Running;
+                        executor.submit(i, job)
+                    }
                     None => state.fail(
                         i,
                         Digest([0; 32]),
@@ -131,6 +149,10 @@ impl State<'_, '_> {
             }
             Report::Text(text) => emit(&Event::Message { stage: self.name(stage), text }),
             Report::Finished { outcome, started, finished } => {
+                self.running_keys.remove(&stage);
+                for held in self.same_key.drain(..).rev() {
+                    self.ready.push_front(held);
+                }
                 self.finished(store, stage, outcome, started, finished, emit)?
             }
         }
@@ -176,6 +198,7 @@ impl State<'_, '_> {
                         && matches!(self.slots[c], Slot::Waiting)
                         && deps_done
                         && !self.ready.contains(&c)
+                        && !self.same_key.contains(&c)
                     {
                         self.ready.push_back(c);
                     }
@@ -191,6 +214,15 @@ impl State<'_, '_> {
                     started,
                     finished,
                 });
+                let record = Failure {
+                    key,
+                    error: chain.clone(),
+                    finished_unix: now_unix(),
+                    seconds: finished - started,
+                };
+                if let Err(e) = failure::record(store, self.plan, stage, &record) {
+                    self.fatal.get_or_insert(e);
+                }
                 self.failures.push((self.name(stage), chain));
                 self.slots[stage] = Slot::Failed { key };
                 self.skip_dependents(stage, emit);

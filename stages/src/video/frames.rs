@@ -4,7 +4,7 @@
 //! |---|---|---|
 //! | `seq_id` | `uint32` | sequence id |
 //! | `t` | `uint16` | frame index in the sequence (10 frames a second) |
-//! | `split` | `dictionary<int32, utf8>` | `train`, `test_seen` or `test_novel` |
+//! | `split` | `utf8` | `train`, `test_seen` or `test_novel` (dictionary pages on disk) |
 //! | `image` | `fixed_size_binary(n·n·3)` | RGB, 8 bits, row-major HWC (pixel convention in the metadata) |
 //! | `state` | `fixed_size_list<float32, 5>` | end-effector x, y, z (m), pitch, yaw (rad) |
 //! | `action` | `fixed_size_list<float32, 5>` | the pose commanded for frame `t + 1`, in the state's space |
@@ -18,13 +18,11 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
 use arrow::array::{
-    Array, ArrayRef, AsArray, DictionaryArray, FixedSizeBinaryArray, FixedSizeListArray,
-    Float32Array, ListArray, StringArray, StructArray, UInt16Array, UInt32Array,
+    Array, ArrayRef, AsArray, FixedSizeBinaryArray, FixedSizeListArray, Float32Array, ListArray,
+    StringArray, StructArray, UInt16Array, UInt32Array,
 };
 use arrow::buffer::OffsetBuffer;
-use arrow::datatypes::{
-    DataType, Field, Fields, Float32Type, Int32Type, Schema, UInt16Type, UInt32Type,
-};
+use arrow::datatypes::{DataType, Field, Fields, Float32Type, Schema, UInt16Type, UInt32Type};
 use arrow::record_batch::RecordBatch;
 use engine::{ArtifactType, Form};
 use video::sim::Frame;
@@ -62,8 +60,10 @@ fn object_fields() -> Fields {
     ])
 }
 
+/// Plain strings: the engine reads dictionary-encoded columns as their values, and the Parquet
+/// writer stores a one-value column as one dictionary page anyway.
 fn split_type() -> DataType {
-    DataType::Dictionary(Box::new(DataType::Int32), Box::new(DataType::Utf8))
+    DataType::Utf8
 }
 
 /// The schema of a frames table with `n×n` images and the given metadata.
@@ -125,10 +125,7 @@ pub fn to_table(
             offsets.push(ids.len() as i32);
         }
     }
-    let split_col: DictionaryArray<Int32Type> = DictionaryArray::new(
-        arrow::array::Int32Array::from(vec![0; rows]),
-        Arc::new(StringArray::from(vec![split])),
-    );
+    let split_col = StringArray::from(vec![split; rows]);
     let image = FixedSizeBinaryArray::try_new((n * n * 3) as i32, images.into(), None)
         .expect("fixed-size images: this is a bug in pipeline");
     let structs = StructArray::new(
@@ -166,8 +163,7 @@ pub struct FramesView<'a> {
     pub resolution: usize,
     seq_id: &'a UInt32Array,
     t: &'a UInt16Array,
-    split_keys: &'a arrow::array::Int32Array,
-    split_values: &'a StringArray,
+    splits: &'a StringArray,
     image: &'a FixedSizeBinaryArray,
     state: &'a Float32Array,
     action: &'a Float32Array,
@@ -209,13 +205,8 @@ impl<'a> FramesView<'a> {
             .as_primitive_opt::<UInt16Type>()
             .ok_or_else(|| wrong("t", c.data_type(), "UInt16"))?;
         let c = column(batch, "split")?;
-        let dict = c
-            .as_dictionary_opt::<Int32Type>()
-            .ok_or_else(|| wrong("split", c.data_type(), split_type()))?;
-        let split_values = dict
-            .values()
-            .as_string_opt::<i32>()
-            .ok_or_else(|| wrong("split", c.data_type(), split_type()))?;
+        let splits =
+            c.as_string_opt::<i32>().ok_or_else(|| wrong("split", c.data_type(), split_type()))?;
         let c = column(batch, "image")?;
         let image = c
             .as_fixed_size_binary_opt()
@@ -227,7 +218,7 @@ impl<'a> FramesView<'a> {
         let action = vec5(batch, "action")?;
         let mut index = HashMap::with_capacity(batch.num_rows());
         for row in 0..batch.num_rows() {
-            if seq_id.is_null(row) || t.is_null(row) || dict.is_null(row) || image.is_null(row) {
+            if seq_id.is_null(row) || t.is_null(row) || splits.is_null(row) || image.is_null(row) {
                 return Err(FramesError::Null(row));
             }
             let key = (seq_id.value(row), t.value(row));
@@ -235,17 +226,7 @@ impl<'a> FramesView<'a> {
                 return Err(FramesError::Duplicate(key.0, key.1));
             }
         }
-        Ok(Self {
-            resolution: res,
-            seq_id,
-            t,
-            split_keys: dict.keys(),
-            split_values,
-            image,
-            state,
-            action,
-            index,
-        })
+        Ok(Self { resolution: res, seq_id, t, splits, image, state, action, index })
     }
 
     pub fn len(&self) -> usize {
@@ -270,7 +251,7 @@ impl<'a> FramesView<'a> {
     }
 
     pub fn split(&self, row: usize) -> &'a str {
-        self.split_values.value(self.split_keys.value(row) as usize)
+        self.splits.value(row)
     }
 
     pub fn image(&self, row: usize) -> &'a [u8] {
