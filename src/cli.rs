@@ -65,7 +65,8 @@ pub enum Command {
         /// One JSON object per event on stdout
         #[arg(long)]
         json: bool,
-        /// No progress on stderr
+        /// No progress on stderr (errors still print). Without `-q`, progress is bars on a
+        /// terminal and one line per stage event (start, ran, failed, wrote) in a log
         #[arg(long, short = 'q')]
         quiet: bool,
         #[command(flatten)]

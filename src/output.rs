@@ -1,6 +1,8 @@
 //! Where things are printed: JSON lines on stdout (a closed pipe stops the printing, it does
-//! not crash), and progress on stderr with indicatif (a line per stage, a bar for stages that
-//! report progress), silent when stderr is not a terminal or with `-q`.
+//! not crash), and progress on stderr: on a terminal with indicatif (a line per stage, a bar for
+//! stages that report progress); without one, as a log, one plain line per stage event (start,
+//! ran, failed, skipped, corrupt, wrote) and the summary, as cargo and make print to a log;
+//! nothing with `-q`.
 
 use std::collections::HashMap;
 use std::io::{IsTerminal, Write};
@@ -34,30 +36,61 @@ impl Stdout {
     }
 }
 
+/// How progress reaches stderr.
+enum Sink {
+    /// `-q`: nothing.
+    Quiet,
+    /// A terminal: bars and spinners, finished stages printed above them.
+    Bars(MultiProgress),
+    /// Not a terminal (a log file, CI): one plain line per event.
+    Lines,
+}
+
 /// Progress on stderr.
 pub struct Progress {
-    multi: Option<MultiProgress>,
+    sink: Sink,
     bars: HashMap<String, ProgressBar>,
     cached: usize,
 }
 
 impl Progress {
     pub fn new(quiet: bool) -> Self {
-        let multi = (!quiet && std::io::stderr().is_terminal())
-            .then(|| MultiProgress::with_draw_target(ProgressDrawTarget::stderr()));
-        Self { multi, bars: HashMap::new(), cached: 0 }
+        let sink = if quiet {
+            Sink::Quiet
+        } else if std::io::stderr().is_terminal() {
+            Sink::Bars(MultiProgress::with_draw_target(ProgressDrawTarget::stderr()))
+        } else {
+            Sink::Lines
+        };
+        Self { sink, bars: HashMap::new(), cached: 0 }
     }
 
     fn line(&self, text: &str) {
-        if let Some(m) = &self.multi {
-            let _ = m.println(text);
+        match &self.sink {
+            Sink::Quiet => {}
+            Sink::Bars(m) => {
+                let _ = m.println(text);
+            }
+            Sink::Lines => {
+                // A closed stderr is not worth failing a run for.
+                let mut err = std::io::stderr().lock();
+                let _ = writeln!(err, "{text}");
+            }
         }
     }
 
     pub fn event(&mut self, e: &Event) {
-        let Some(multi) = &self.multi else { return };
+        let multi = match &self.sink {
+            Sink::Quiet => return,
+            Sink::Bars(m) => Some(m),
+            Sink::Lines => None,
+        };
         match e {
             Event::Start { stage, kind, .. } => {
+                let Some(multi) = multi else {
+                    self.line(&format!("  start   {stage} ({kind})"));
+                    return;
+                };
                 let bar = multi.add(ProgressBar::new_spinner());
                 bar.set_style(
                     ProgressStyle::with_template("{spinner} {prefix:.bold} {msg}")

@@ -39,6 +39,36 @@ fn outputs_are_written_after_a_run() {
 }
 
 #[test]
+fn without_a_terminal_progress_is_one_line_per_event_and_q_silences_it() {
+    let p = Project::new();
+    p.file("p.yaml", CHAIN);
+    // The test's stderr is a pipe, not a terminal: a log.
+    let r = p.run(&["run", "p.yaml"]).ok();
+    assert!(r.stdout.is_empty(), "{}", r.stdout);
+    let lines: Vec<&str> = r.stderr.lines().collect();
+    for stage in ["c", "d", "a", "s", "t", "e"] {
+        let kind = |l: &str| l.split_whitespace().nth(2).map(str::to_owned);
+        let start = lines.iter().position(|l| l.starts_with(&format!("  start   {stage} (")));
+        let ran = lines.iter().position(|l| l.starts_with(&format!("  ran     {stage} (")));
+        let (Some(start), Some(ran)) = (start, ran) else { panic!("{stage}: {}", r.stderr) };
+        assert!(start < ran, "{}", r.stderr);
+        assert_eq!(kind(lines[start]), kind(lines[ran]));
+    }
+    assert!(
+        lines.iter().any(|l| l.starts_with("  wrote   ") && l.ends_with("results/sums.parquet")),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(lines.last(), Some(&"6 ran, 0 cached, 6 stages"), "{}", r.stderr);
+    // Cached stages print nothing of their own; the summary counts them.
+    let r = p.run(&["run", "p.yaml"]).ok();
+    assert!(!r.stderr.contains("  start"), "{}", r.stderr);
+    assert_eq!(r.stderr.lines().last(), Some("0 ran, 6 cached, 6 stages"), "{}", r.stderr);
+    let r = p.run(&["run", "p.yaml", "--force", "s", "-q"]).ok();
+    assert_eq!(r.stderr, "");
+}
+
+#[test]
 fn check_dag_and_status_text() {
     let p = Project::new();
     p.file("p.yaml", CHAIN);
