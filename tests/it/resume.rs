@@ -1,7 +1,7 @@
-//! Interrupted stages resume: a stage that saves its state (the test kind `sleep` here; the
-//! training kinds have their own tests in the `stages` crate) continues after a SIGKILL from
-//! its last save, gives the outputs of an uninterrupted run and leaves no state behind;
-//! `--force` starts over; `gc` removes the states of keys that no pipeline computes.
+//! Interrupted stages resume: a stage that saves its state (the test kind `sleep`, and the real
+//! training kinds `train_gan` and `pg_finetune`) continues after a SIGKILL from its last save,
+//! gives the outputs of an uninterrupted run byte for byte and leaves no state behind; `--force`
+//! starts over; `gc` removes the states of keys that no pipeline computes.
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
@@ -30,6 +30,12 @@ fn partials(p: &Project) -> Vec<PathBuf> {
 /// Starts `pipeline run p.yaml --save-every 0` and kills it (SIGKILL) once stage `s` has done
 /// `steps` steps.
 fn kill_after(p: &Project, steps: u64) {
+    kill_in(p, "s", steps)
+}
+
+/// Starts `pipeline run p.yaml --save-every 0` and kills it (SIGKILL) once `stage` has reported
+/// `steps` steps of progress.
+fn kill_in(p: &Project, stage: &str, steps: u64) {
     let mut child = command(p.path())
         .args(["run", "p.yaml", "--json", "-q", "--save-every", "0"])
         .stdout(Stdio::piped())
@@ -40,7 +46,7 @@ fn kill_after(p: &Project, steps: u64) {
     for line in lines {
         let e: Value = serde_json::from_str(&line.unwrap()).unwrap();
         assert_ne!(e["event"], "summary", "the run ended before it was killed: {e}");
-        if e["event"] == "progress" && e["stage"] == "s" && e["done"].as_u64() >= Some(steps) {
+        if e["event"] == "progress" && e["stage"] == stage && e["done"].as_u64() >= Some(steps) {
             break;
         }
     }
@@ -54,6 +60,86 @@ fn messages(r: &Run, stage: &str) -> Vec<String> {
         .filter(|e| e["event"] == "message" && e["stage"] == stage)
         .map(|e| e["text"].as_str().unwrap().to_string())
         .collect()
+}
+
+/// A tiny GAN trained on a tiny prior, then finetuned: both training stages save after every
+/// iteration under `--save-every 0`.
+const TRAINING: &str = "\
+name: resume-training
+seed: 5
+stages:
+  prior:
+    kind: csg_prior
+    with: { count: 8, resolution: 32, cylinders: 2 }
+  gan:
+    kind: train_gan
+    inputs: { data: prior.voxels }
+    with: { iterations: 40, batch_size: 2, z_dim: 4, g_widths: [4, 4, 4], d_widths: [4, 4, 4], mbd_kernels: 2, mbd_kernel_dim: 2 }
+  pg:
+    kind: pg_finetune
+    inputs: { checkpoint: gan.checkpoint, data: prior.voxels }
+    with: { iterations: 40, batch_size: 2, quality: { kind: occupancy } }
+outputs:
+  gan.checkpoint: out/gan.safetensors
+  gan.log: out/gan_log.parquet
+  pg.checkpoint: out/pg.safetensors
+  pg.log: out/pg_log.parquet
+";
+
+/// The iteration count of a training stage's "resuming an interrupted run after K of N
+/// iterations" message.
+fn resumed_iterations(r: &Run, stage: &str) -> Option<u64> {
+    messages(r, stage).iter().find_map(|m| {
+        m.strip_prefix("resuming an interrupted run after ")?.split(' ').next()?.parse().ok()
+    })
+}
+
+#[test]
+fn killed_training_stages_resume_and_end_byte_identical() {
+    let clean = Project::new();
+    clean.file("p.yaml", TRAINING);
+    let want = clean.run(&["run", "p.yaml", "--json", "-q"]).ok().outputs();
+    let files = ["gan.safetensors", "gan_log.parquet", "pg.safetensors", "pg_log.parquet"];
+    let read = |p: &Project, f: &str| std::fs::read(p.join(&format!("out/{f}"))).unwrap();
+
+    let p = Project::new();
+    p.file("p.yaml", TRAINING);
+    // Killed during the GAN's training, then again during the finetune.
+    kill_in(&p, "gan", 12);
+    assert_eq!(partials(&p).len(), 1, "the killed GAN left its state");
+    let mut child = command(p.path())
+        .args(["run", "p.yaml", "--json", "-q", "--save-every", "0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut resumed_gan = None;
+    for line in BufReader::new(child.stdout.take().unwrap()).lines() {
+        let e: Value = serde_json::from_str(&line.unwrap()).unwrap();
+        assert_ne!(e["event"], "summary", "the run ended before it was killed: {e}");
+        let text = e["text"].as_str().unwrap_or("");
+        if e["event"] == "message" && e["stage"] == "gan" && text.starts_with("resuming") {
+            resumed_gan = Some(text.to_string());
+        }
+        if e["event"] == "progress" && e["stage"] == "pg" && e["done"].as_u64() >= Some(12) {
+            break;
+        }
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let resumed_gan = resumed_gan.expect("the second run resumes the GAN");
+    assert!(resumed_gan.ends_with(" of 40 iterations"), "{resumed_gan}");
+    assert_eq!(partials(&p).len(), 1, "the killed finetune left its state");
+
+    let r = p.run(&["run", "p.yaml", "--json", "-q", "--save-every", "0"]).ok();
+    let after = resumed_iterations(&r, "pg").expect("the third run resumes the finetune");
+    assert!((11..40).contains(&after), "resumed after {after} iterations");
+    assert_eq!(r.statuses()["gan"], "cached");
+    assert_eq!(r.outputs(), want, "resumed training gives an uninterrupted run's outputs");
+    for f in files {
+        assert!(read(&p, f) == read(&clean, f), "{f} differs from the uninterrupted run's");
+    }
+    assert!(partials(&p).is_empty(), "the state goes once the outputs are stored");
 }
 
 /// The step count of a "resuming after K of 10 steps" message.
