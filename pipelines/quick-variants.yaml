@@ -3,7 +3,7 @@
 # weights, and `pg` adds a `variant` axis, so `compare` reads one group per variant (its shift
 # against the plain continuation of the same seed, in plain-std units, and the mean shift over
 # the seeds with a bootstrap 95% interval). The setup of issue #13's study at the quick size:
-# 5 GANs, 5 × 10 finetunes, 5 × 11 sample → remesh → grasp chains; about 30 quick runs of CPU.
+# 5 GANs, 5 × 11 finetunes, 5 × 12 sample → remesh → grasp chains; about 30 quick runs of CPU.
 #
 #   pipeline check pipelines/quick-variants.yaml
 #   pipeline run pipelines/quick-variants.yaml --only 'pg@variant=paper'   # one variant's chains
@@ -42,6 +42,7 @@ stages:
         - { name: rank, weights: rank, objective: minimize, discriminator: plain, d_update: always, surrogate: "off", grasps: 10 }
         - { name: exponential, weights: exponential, objective: minimize, discriminator: plain, d_update: always, surrogate: "off", grasps: 10 }
         - { name: advantage, weights: advantage, objective: minimize, discriminator: plain, d_update: always, surrogate: "off", grasps: 10 }
+        - { name: weighted, weights: paper, objective: minimize, discriminator: weighted, d_update: always, surrogate: "off", grasps: 10 }
         - { name: importance, weights: paper, objective: minimize, discriminator: importance, d_update: always, surrogate: "off", grasps: 10 }
         - { name: surrogate, weights: paper, objective: minimize, discriminator: plain, d_update: always, surrogate: blend, grasps: 10 }
         - { name: grasps40, weights: paper, objective: minimize, discriminator: plain, d_update: always, surrogate: "off", grasps: 40 }

@@ -27,6 +27,7 @@ fn every_shipped_pipeline_checks() {
             "components.yaml",
             "grasp.yaml",
             "quick-seeds.yaml",
+            "quick-variants-components.yaml",
             "quick-variants.yaml",
             "quick.yaml",
             "video-data.yaml"
