@@ -30,28 +30,32 @@ fn partials(p: &Project) -> Vec<PathBuf> {
 /// Starts `pipeline run p.yaml --save-every 0` and kills it (SIGKILL) once stage `s` has done
 /// `steps` steps.
 fn kill_after(p: &Project, steps: u64) {
-    kill_in(p, "s", steps)
+    kill_in(p, "s", steps);
 }
 
 /// Starts `pipeline run p.yaml --save-every 0` and kills it (SIGKILL) once `stage` has reported
-/// `steps` steps of progress.
-fn kill_in(p: &Project, stage: &str, steps: u64) {
+/// `steps` steps of progress; returns the events it printed until then.
+fn kill_in(p: &Project, stage: &str, steps: u64) -> Vec<Value> {
     let mut child = command(p.path())
         .args(["run", "p.yaml", "--json", "-q", "--save-every", "0"])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
-    let lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    for line in lines {
+    let mut seen = Vec::new();
+    for line in BufReader::new(child.stdout.take().unwrap()).lines() {
         let e: Value = serde_json::from_str(&line.unwrap()).unwrap();
         assert_ne!(e["event"], "summary", "the run ended before it was killed: {e}");
-        if e["event"] == "progress" && e["stage"] == stage && e["done"].as_u64() >= Some(steps) {
+        let done =
+            e["event"] == "progress" && e["stage"] == stage && e["done"].as_u64() >= Some(steps);
+        seen.push(e);
+        if done {
             break;
         }
     }
     child.kill().unwrap();
     child.wait().unwrap();
+    seen
 }
 
 fn messages(r: &Run, stage: &str) -> Vec<String> {
@@ -107,27 +111,12 @@ fn killed_training_stages_resume_and_end_byte_identical() {
     // Killed during the GAN's training, then again during the finetune.
     kill_in(&p, "gan", 12);
     assert_eq!(partials(&p).len(), 1, "the killed GAN left its state");
-    let mut child = command(p.path())
-        .args(["run", "p.yaml", "--json", "-q", "--save-every", "0"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut resumed_gan = None;
-    for line in BufReader::new(child.stdout.take().unwrap()).lines() {
-        let e: Value = serde_json::from_str(&line.unwrap()).unwrap();
-        assert_ne!(e["event"], "summary", "the run ended before it was killed: {e}");
-        let text = e["text"].as_str().unwrap_or("");
-        if e["event"] == "message" && e["stage"] == "gan" && text.starts_with("resuming") {
-            resumed_gan = Some(text.to_string());
-        }
-        if e["event"] == "progress" && e["stage"] == "pg" && e["done"].as_u64() >= Some(12) {
-            break;
-        }
-    }
-    child.kill().unwrap();
-    child.wait().unwrap();
-    let resumed_gan = resumed_gan.expect("the second run resumes the GAN");
+    let seen = kill_in(&p, "pg", 12);
+    let resumed_gan = seen
+        .iter()
+        .filter(|e| e["event"] == "message" && e["stage"] == "gan")
+        .find_map(|e| e["text"].as_str().filter(|t| t.starts_with("resuming")))
+        .expect("the second run resumes the GAN");
     assert!(resumed_gan.ends_with(" of 40 iterations"), "{resumed_gan}");
     assert_eq!(partials(&p).len(), 1, "the killed finetune left its state");
 
