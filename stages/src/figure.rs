@@ -41,6 +41,28 @@ pub trait Drawing {
     }
 }
 
+/// The font size for `text` as a caption `width` pixels wide on `root`: `size`, or the largest
+/// whole size down to `min` at which the text fits, so that a long title shrinks instead of
+/// running off both edges of the figure (at `min` it is clipped). The fonts measure the same on
+/// every backend, so PNG and SVG agree.
+pub fn fitted_size<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    text: &str,
+    size: f64,
+    min: f64,
+    width: f64,
+) -> f64 {
+    let mut s = size;
+    while s > min {
+        let style = TextStyle::from(("sans-serif", s).into_font());
+        match root.estimate_text_size(text, &style) {
+            Ok((w, _)) if w as f64 > width => s -= 1.0,
+            _ => break,
+        }
+    }
+    s.max(min)
+}
+
 /// Series colors, in order (matplotlib's "tab10"); they repeat after ten series.
 pub const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
@@ -122,5 +144,28 @@ fn trim_zeros(s: &str) -> &str {
         s.trim_end_matches('0').trim_end_matches('.')
     } else {
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_long_caption_shrinks_to_fit_and_a_short_one_keeps_its_size() {
+        crate::fonts::register();
+        let mut rgb = vec![0u8; 400 * 100 * 3];
+        let root = BitMapBackend::with_buffer(&mut rgb, (400, 100)).into_drawing_area();
+        let width = |text: &str, size: f64| {
+            let style = TextStyle::from(("sans-serif", size).into_font());
+            root.estimate_text_size(text, &style).unwrap().0 as f64
+        };
+        assert_eq!(fitted_size(&root, "short", 22.0, 12.0, 372.0), 22.0);
+        let long = "a title far longer than four hundred pixels can hold at this size";
+        assert!(width(long, 22.0) > 372.0, "the test title must not fit at 22");
+        let s = fitted_size(&root, long, 22.0, 8.0, 372.0);
+        assert!((8.0..22.0).contains(&s), "{s}");
+        assert!(width(long, s) <= 372.0 && width(long, s + 1.0) > 372.0, "{s}");
+        assert_eq!(fitted_size(&root, &long.repeat(5), 22.0, 8.0, 372.0), 8.0);
     }
 }

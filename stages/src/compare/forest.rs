@@ -6,7 +6,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::{CompareParams, Comparison, Objective};
-use crate::figure::{format_tick, Drawing};
+use crate::figure::{fitted_size, format_tick, Drawing};
 
 const REPLICATE: RGBColor = RGBColor(31, 119, 180);
 const POOLED: RGBColor = RGBColor(20, 20, 20);
@@ -119,8 +119,9 @@ impl Drawing for Forest {
         let (lo, hi) = self.x_range();
         let label_area = (self.width as f64 * 0.34) as i32;
         let value_area = (self.width as f64 * 0.2) as i32;
+        let title = fitted_size(root, &self.title, 22.0, 12.0, self.width as f64 - 28.0);
         let mut chart = ChartBuilder::on(root)
-            .caption(&self.title, ("sans-serif", 22))
+            .caption(&self.title, ("sans-serif", title))
             .margin(14)
             .x_label_area_size(76)
             .y_label_area_size(label_area)

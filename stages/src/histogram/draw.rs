@@ -101,7 +101,9 @@ impl Drawing for Figure {
             .x_label_area_size(px(52.0) as i32)
             .y_label_area_size(px(76.0) as i32);
         if !self.title.is_empty() {
-            builder.caption(&self.title, font(24.0));
+            let width = root.dim_in_pixel().0 as f64 - 2.0 * px(16.0);
+            let size = crate::figure::fitted_size(root, &self.title, px(24.0), px(12.0), width);
+            builder.caption(&self.title, ("sans-serif", size));
         }
         let mut chart = builder.build_cartesian_2d(lo..hi, 0.0..y_max)?;
 
