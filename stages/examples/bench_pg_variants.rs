@@ -3,7 +3,9 @@
 //! `pretrain` plain iterations on the CSG prior, then for each variant `warmup` untimed and
 //! `iterations` timed finetune iterations from that checkpoint, with the grasp quality (10 grasps,
 //! as in the pipelines) unless `quality=occupancy`. The variants run interleaved, `rounds` times,
-//! so that load from other processes spreads over all of them; the median per round is reported.
+//! so that load from other processes spreads over all of them; the median per round is reported,
+//! relative to the constant-weight finetune (the control) and to a plain `train_gan` step (no
+//! quality computed). With the grasp quality a `grasps40` row scores 40 grasps per object.
 //! Prints one JSON object. A benchmark, run on purpose, never in tests.
 //!
 //! ```text
@@ -71,34 +73,57 @@ fn main() {
         t.train_step(&data, &config).expect("pretrain");
     }
     let ck = t.checkpoint().expect("checkpoint");
-    let quality: Quality = serde_json::from_value(serde_json::json!({ "kind": quality_kind }))
-        .expect("quality kind: occupancy, components or grasp");
-    let score = |s: Scored, v: &[f32]| -> f64 {
-        let grid = Grid::from_vec(res, v.to_vec()).expect("grid");
-        let key = if s.real { seed ^ 1 } else { seed };
-        quality.evaluate(&grid, key, (s.iteration * 16 + s.index as u64) as u32)
+    let quality_of = |grasps: Option<u32>| -> Quality {
+        let mut q = serde_json::json!({ "kind": quality_kind });
+        if let Some(g) = grasps {
+            q["grasp"] = serde_json::json!({ "grasps": g });
+        }
+        serde_json::from_value(q).expect("quality kind: occupancy, components or grasp")
     };
     let base = PgOptions { objective: Objective::Minimize, ..PgOptions::default() };
     let surrogate = |use_| SurrogateOptions { config: SurrogateConfig::default(), use_, warmup: 0 };
-    let variants: Vec<(&str, PgOptions)> = vec![
-        ("constant", PgOptions { weights: Weights::Constant, ..base.clone() }),
-        ("paper", base.clone()),
-        ("shuffled", PgOptions { weights: Weights::Shuffled, ..base.clone() }),
-        ("rank", PgOptions { weights: Weights::Rank, ..base.clone() }),
-        ("exponential", PgOptions { weights: Weights::Exponential { beta: 1.0 }, ..base.clone() }),
-        ("advantage", PgOptions { weights: Weights::Advantage { decay: 0.9 }, ..base.clone() }),
-        ("gated", PgOptions { d_update: DUpdate::Gated, ..base.clone() }),
-        ("weighted_d", PgOptions { discriminator: DLoss::Weighted, ..base.clone() }),
-        ("importance_d", PgOptions { discriminator: DLoss::Importance, ..base.clone() }),
-        ("eval_mode", PgOptions { quality_mode: QualityMode::Eval, ..base.clone() }),
+    // (name, options, grasps per object in the PG quality: None keeps the quality's default).
+    let mut variants: Vec<(&str, PgOptions, Option<u32>)> = vec![
+        ("constant", PgOptions { weights: Weights::Constant, ..base.clone() }, None),
+        ("paper", base.clone(), None),
+        ("shuffled", PgOptions { weights: Weights::Shuffled, ..base.clone() }, None),
+        ("rank", PgOptions { weights: Weights::Rank, ..base.clone() }, None),
+        (
+            "exponential",
+            PgOptions { weights: Weights::Exponential { beta: 1.0 }, ..base.clone() },
+            None,
+        ),
+        (
+            "advantage",
+            PgOptions { weights: Weights::Advantage { decay: 0.9 }, ..base.clone() },
+            None,
+        ),
+        ("gated", PgOptions { d_update: DUpdate::Gated, ..base.clone() }, None),
+        ("weighted_d", PgOptions { discriminator: DLoss::Weighted, ..base.clone() }, None),
+        ("importance_d", PgOptions { discriminator: DLoss::Importance, ..base.clone() }, None),
+        ("eval_mode", PgOptions { quality_mode: QualityMode::Eval, ..base.clone() }, None),
         (
             "surrogate_blend",
-            PgOptions { surrogate: Some(surrogate(SurrogateUse::Blend { lambda: 0.5 })), ..base },
+            PgOptions {
+                surrogate: Some(surrogate(SurrogateUse::Blend { lambda: 0.5 })),
+                ..base.clone()
+            },
+            None,
         ),
     ];
-    let mut seconds: Vec<Vec<f64>> = vec![Vec::new(); variants.len()];
+    if quality_kind == "grasp" {
+        variants.push(("grasps40", base, Some(40)));
+    }
+    // Plain GAN training (`train_gan`'s step: no quality at all) is timed as one more row.
+    let mut seconds: Vec<Vec<f64>> = vec![Vec::new(); variants.len() + 1];
     for _ in 0..rounds {
-        for (k, (_, opts)) in variants.iter().enumerate() {
+        for (k, (_, opts, grasps)) in variants.iter().enumerate() {
+            let quality = quality_of(*grasps);
+            let score = |s: Scored, v: &[f32]| -> f64 {
+                let grid = Grid::from_vec(res, v.to_vec()).expect("grid");
+                let key = if s.real { seed ^ 1 } else { seed };
+                quality.evaluate(&grid, key, (s.iteration * 16 + s.index as u64) as u32)
+            };
             let mut t = Trainer::from_checkpoint(&ck, seed, &config, gan::Device::Cpu).unwrap();
             let mut state = PgState::new(opts, res, seed, &gan::Device::Cpu).unwrap();
             for _ in 0..warmup {
@@ -110,25 +135,45 @@ fn main() {
             }
             seconds[k].push(start.elapsed().as_secs_f64() / iterations as f64);
         }
+        let mut t = Trainer::from_checkpoint(&ck, seed, &config, gan::Device::Cpu).unwrap();
+        for _ in 0..warmup {
+            t.train_step(&data, &config).unwrap();
+        }
+        let start = Instant::now();
+        for _ in 0..iterations {
+            t.train_step(&data, &config).unwrap();
+        }
+        seconds[variants.len()].push(start.elapsed().as_secs_f64() / iterations as f64);
     }
+    let mut names: Vec<&str> = variants.iter().map(|v| v.0).collect();
+    names.push("train_gan_step");
     let constant = median(seconds[0].clone());
-    let rows: Vec<serde_json::Value> = variants
+    let plain = median(seconds[variants.len()].clone());
+    let rows: Vec<serde_json::Value> = names
         .iter()
         .zip(&seconds)
-        .map(|((name, _), s)| {
+        .map(|(name, s)| {
             let m = median(s.clone());
             serde_json::json!({
                 "variant": name,
                 "seconds_per_iteration": m,
                 "relative_to_constant": m / constant,
+                "relative_to_train_gan_step": m / plain,
                 "rounds": s,
             })
         })
         .collect();
+    let cpu = std::fs::read_to_string("/proc/cpuinfo").ok().and_then(|c| {
+        c.lines().find_map(|l| {
+            Some(l.strip_prefix("model name")?.trim_start_matches([' ', '\t', ':']).to_owned())
+        })
+    });
     println!(
         "{}",
         serde_json::json!({
             "bench": "pg_variants",
+            "cpu": cpu,
+            "debug_assertions": cfg!(debug_assertions),
             "quality": quality_kind,
             "batch": 16,
             "resolution": res,
