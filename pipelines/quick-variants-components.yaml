@@ -88,7 +88,7 @@ stages:
       objective: minimize
       treatment_label: finetune variant
       control_label: constant weights
-      title: "Mean connected components, each variant vs constant weights (quick size, 64 samples per branch and seed)"
+      title: "Connected components: each variant vs constant weights (quick size, 5 seeds)"
 outputs:
   effect.table: results/quick-variants-components/compare.parquet
   effect.figure: results/quick-variants-components/forest.png

@@ -91,7 +91,7 @@ stages:
       objective: minimize
       treatment_label: finetune variant
       control_label: constant weights
-      title: "Mean robust grasp quality, each variant vs constant weights (quick size, 64 samples per branch and seed)"
+      title: "Robust grasp quality: each variant vs constant weights (quick size, 5 seeds)"
 outputs:
   effect.table: results/quick-variants/compare.parquet
   effect.figure: results/quick-variants/forest.png
