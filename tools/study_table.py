@@ -9,7 +9,7 @@
 Prints one Markdown row per variant: the pooled shift of the evaluation's mean (treatment −
 control, in control standard deviations) with its bootstrap 95% interval, how many seeds moved
 the objective's way, the sign test, whether the interval excludes zero in the objective's
-direction ("reproduced"), and from the finetune logs averaged over seeds and iterations: the
+direction, and from the finetune logs averaged over seeds and iterations: the
 batch quality's change from the first to the last 10 iterations (percent of the first), the correlation of D(G(z))
 with q, the effective batch size and the share of iterations in which D updated. The control's
 own log gives the same columns on the `constant weights` row. Standard library only.
@@ -80,7 +80,7 @@ def main():
             replicates[r["variant"]].append(r)
     print(
         "| variant | mean shift (std) | 95% interval | seeds the objective's way | sign p "
-        "| reproduced | batch q, last vs first 10 its | corr(D, q) | effective batch | D updated |"
+        "| interval clear of 0, the objective's way | batch q, last vs first 10 its | corr(D, q) | effective batch | D updated |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in pooled:
