@@ -273,7 +273,7 @@ pub(crate) fn reasons(
     if let Some(f) = engine::failure::of_key(cache, plan, stage, &key)? {
         out.push(format!("its last run failed: {}", f.error.join(": ")));
     }
-    if cache.partial_path(&key).is_file() {
+    if cache.has_partial(&key) {
         out.push("an interrupted run saved its state; the next run resumes it".into());
     }
     Ok(out)

@@ -189,10 +189,16 @@ impl Cache {
     /// Whether an entry file exists under `key` but does not parse (truncated or damaged);
     /// [`get_entry`](Self::get_entry) reads such an entry as absent.
     pub fn entry_is_damaged(&self, key: &Digest) -> Result<bool, CacheError> {
+        Ok(self.damaged_entry(key)?.is_some())
+    }
+
+    /// Where the entry under `key` lies when it exists but does not parse, for messages that
+    /// name it; `None` when it is absent or sound.
+    pub fn damaged_entry(&self, key: &Digest) -> Result<Option<PathBuf>, CacheError> {
         let path = self.entry_path(key);
         match fs::read(&path) {
-            Ok(bytes) => Ok(serde_json::from_slice::<Entry>(&bytes).is_err()),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+            Ok(bytes) => Ok(serde_json::from_slice::<Entry>(&bytes).is_err().then_some(path)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
             Err(source) => Err(CacheError::Io { path, source }),
         }
     }

@@ -199,7 +199,7 @@ pub fn report(
 
 /// Gathers the report of `plan` against `cache` (`None`: there is no cache yet).
 pub fn gather(plan: &Plan<'_>, cache: Option<&Cache>, cache_dir: &str) -> Result<Report> {
-    let states = engine::assess(plan, cache, &BTreeSet::new()).context("cannot read the cache")?;
+    let states = engine::assess(plan, cache.map(|c| c as &dyn cache::Store), &BTreeSet::new()).context("cannot read the cache")?;
     let mut stages = Vec::with_capacity(plan.stages.len());
     for (i, state) in states.iter().enumerate() {
         stages.push(stage_report(plan, &states, i, state, cache)?);
@@ -252,10 +252,10 @@ fn stage_report(
         _ => None,
     };
     if let (Some(c), Some(key), false) = (cache, &state.key, state.fresh) {
-        if c.entry_is_damaged(key)? {
+        if let Some(path) = c.damaged_entry(key)? {
             why.push(format!(
                 "its cache entry `{}` is damaged (it does not parse); the next run recomputes it",
-                c.entry_path(key).display()
+                path.display()
             ));
         }
     }
