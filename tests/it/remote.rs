@@ -152,6 +152,8 @@ fn push_pull_and_gc_remote() {
     a.file("p.yaml", FAN);
     let first = a.run(&["run", "p.yaml", "--json"]).ok();
     let stages = first.statuses().len();
+    // What this variant wrote (the second variant's run below writes the same paths).
+    let first_files: Vec<Vec<u8>> = FILES.iter().map(|f| read(&a, f)).collect();
     let push = remote_run(server, &a, &["push", "p.yaml"], &url).ok();
     assert!(push.stdout.contains(&format!("pushed {stages} entries")), "{}", push.stdout);
     let again = remote_run(server, &a, &["push", "p.yaml"], &url).ok();
@@ -169,7 +171,10 @@ fn push_pull_and_gc_remote() {
     assert!(pull.stdout.contains(&format!("pulled {stages} entries")), "{}", pull.stdout);
     let cached = b.run(&["run", "p.yaml", "--json"]).ok();
     assert_eq!(cached.with_status("cached").len(), stages);
-    same_files(&a, &b, &FILES[..2]);
+    assert_eq!(cached.outputs(), first.outputs());
+    for (f, bytes) in FILES.iter().zip(&first_files) {
+        assert_eq!(&read(&b, f), bytes, "{f} differs from the first variant's");
+    }
 
     // gc --remote for the first variant alone drops the second's entries and the objects no
     // remaining entry names; the first still pulls whole.

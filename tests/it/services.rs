@@ -104,13 +104,21 @@ fn moto_program() -> String {
     std::env::var("PIPELINE_MOTO_SERVER").unwrap_or_else(|_| "moto_server".to_string())
 }
 
-/// One HTTP/1.1 request to `127.0.0.1:port`, unsigned (moto accepts those): status and body.
+/// What moto takes for a signed request (it does not check signatures).
+const DUMMY_AUTH: &str = "AWS4-HMAC-SHA256 Credential=test/20260101/us-east-1/s3/aws4_request, \
+                          SignedHeaders=host, Signature=0";
+
+/// One HTTP/1.1 request to `127.0.0.1:port`: status and body. Moto does not check signatures,
+/// but it answers an object request without an `Authorization` header as an anonymous one (403
+/// on a private object), so the request carries a header of the right shape with a dummy
+/// signature; the body goes as raw bytes (a form content type would have moto parse it).
 pub fn http(port: u16, method: &str, path: &str, body: &[u8]) -> std::io::Result<(u16, Vec<u8>)> {
     use std::io::{Read, Write};
     let mut s = std::net::TcpStream::connect(("127.0.0.1", port))?;
     s.set_read_timeout(Some(std::time::Duration::from_secs(30)))?;
     let head = format!(
-        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nAuthorization: {DUMMY_AUTH}\r\n\
+         Content-Type: application/octet-stream\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
         body.len()
     );
     s.write_all(head.as_bytes())?;
