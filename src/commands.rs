@@ -126,10 +126,7 @@ pub(crate) fn existing_cache(args: &CacheArgs) -> Result<Option<Cache>> {
 
 /// The remote cache's URL: `--remote`, else $PIPELINE_REMOTE.
 fn remote_url(args: &CacheArgs) -> Option<String> {
-    args.remote
-        .clone()
-        .or_else(|| std::env::var("PIPELINE_REMOTE").ok())
-        .filter(|u| !u.is_empty())
+    args.remote.clone().or_else(|| std::env::var("PIPELINE_REMOTE").ok()).filter(|u| !u.is_empty())
 }
 
 /// The remote cache, when one is given (nothing is sent yet).
@@ -208,8 +205,8 @@ fn run(
     }
     if dry_run {
         let store = reading_store(cache_args)?;
-        let states =
-            engine::assess(&plan, store_of(store.as_ref()), &force).context("cannot read the cache")?;
+        let states = engine::assess(&plan, store_of(store.as_ref()), &force)
+            .context("cannot read the cache")?;
         let selected = match &only {
             Some(o) => plan.with_ancestors(o),
             None => (0..plan.stages.len()).collect(),
@@ -652,8 +649,8 @@ fn gc(
     // run of each stage here) keep local entries only.
     let mut keep_remote = BTreeSet::new();
     for plan in &plans {
-        let states = engine::assess(plan, Some(store), &BTreeSet::new())
-            .context("cannot read the cache")?;
+        let states =
+            engine::assess(plan, Some(store), &BTreeSet::new()).context("cannot read the cache")?;
         for (i, s) in states.iter().enumerate() {
             // A stale stage's key keeps what an interrupted run of it saved to resume from.
             if let Some(key) = s.key {
@@ -679,7 +676,8 @@ fn gc(
     ));
     if let Some(layered) = &layered {
         let remote = layered.remote();
-        let r = remote.gc(&keep_remote, grace, dry_run).context("cannot collect garbage remotely")?;
+        let r =
+            remote.gc(&keep_remote, grace, dry_run).context("cannot collect garbage remotely")?;
         out.line(&format!(
             "remote {}: {verb} {} entries and {} objects ({} bytes); kept {} entries and {} objects",
             remote.url(),
@@ -711,8 +709,8 @@ fn reached(
     let mut out = Vec::new();
     for f in files {
         let plan = load(registry, f, set)?;
-        let states =
-            engine::assess(&plan, Some(store), &BTreeSet::new()).context("cannot read the cache")?;
+        let states = engine::assess(&plan, Some(store), &BTreeSet::new())
+            .context("cannot read the cache")?;
         for (i, s) in states.iter().enumerate() {
             if let (true, Some(key)) = (s.fresh, s.key) {
                 out.push((key, format!("{}/{}", plan.name, plan.stages[i].name)));
@@ -743,10 +741,8 @@ fn push(registry: &Registry, files: &[PathBuf], set: &[String], args: &CacheArgs
         remote.push_entry(&key, &entry, &cache).context("cannot push")?;
         pushed += 1;
     }
-    Stdout::default().line(&format!(
-        "pushed {pushed} entries to {} ({there} were there already)",
-        remote.url()
-    ));
+    Stdout::default()
+        .line(&format!("pushed {pushed} entries to {} ({there} were there already)", remote.url()));
     Ok(exit::OK)
 }
 
@@ -754,7 +750,8 @@ fn pull(registry: &Registry, files: &[PathBuf], set: &[String], args: &CacheArgs
     let remote = needed_remote(args, "pull")?;
     let url = remote.url().to_string();
     let (cache, _) = open_store(&CacheArgs { cache_dir: args.cache_dir.clone(), remote: None })?;
-    let here: BTreeSet<Digest> = reached(registry, files, set, &cache)?.into_iter().map(|(k, _)| k).collect();
+    let here: BTreeSet<Digest> =
+        reached(registry, files, set, &cache)?.into_iter().map(|(k, _)| k).collect();
     let layered = Layered::new(cache.clone(), remote);
     let all = reached(registry, files, set, &layered)?;
     let keys: BTreeSet<Digest> = all.iter().map(|(k, _)| *k).collect();

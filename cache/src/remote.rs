@@ -97,7 +97,8 @@ impl Remote {
     /// `AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`, `AWS_ALLOW_HTTP` for a plain-HTTP server).
     /// Nothing is sent until a call needs the bucket.
     pub fn open(url: &str) -> Result<Remote, CacheError> {
-        let bad = |reason: &str| CacheError::BadRemote { url: url.to_string(), reason: reason.into() };
+        let bad =
+            |reason: &str| CacheError::BadRemote { url: url.to_string(), reason: reason.into() };
         let rest = url.strip_prefix("s3://").ok_or_else(|| bad("it must start with `s3://`"))?;
         let (bucket, prefix) = rest.split_once('/').unwrap_or((rest, ""));
         if bucket.is_empty() {
@@ -113,14 +114,14 @@ impl Remote {
             retry_timeout: Duration::from_secs(20),
         };
         let mut builder = AmazonS3Builder::from_env().with_bucket_name(bucket).with_retry(retry);
-        if std::env::var_os("AWS_REGION").is_none() && std::env::var_os("AWS_DEFAULT_REGION").is_none()
+        if std::env::var_os("AWS_REGION").is_none()
+            && std::env::var_os("AWS_DEFAULT_REGION").is_none()
         {
             builder = builder.with_region("us-east-1");
         }
-        let store = builder.build().map_err(|e| CacheError::BadRemote {
-            url: url.to_string(),
-            reason: e.to_string(),
-        })?;
+        let store = builder
+            .build()
+            .map_err(|e| CacheError::BadRemote { url: url.to_string(), reason: e.to_string() })?;
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .thread_name("pipeline-remote")
@@ -225,10 +226,9 @@ impl Remote {
             let mut stream = got.into_stream();
             while let Some(chunk) = stream.next().await {
                 let chunk = chunk.map_err(|e| remote_error(&self.url, what(), e))?;
-                writer.write_all(&chunk).map_err(|e| CacheError::Io {
-                    path: self.shown("objects", d),
-                    source: e,
-                })?;
+                writer
+                    .write_all(&chunk)
+                    .map_err(|e| CacheError::Io { path: self.shown("objects", d), source: e })?;
             }
             Ok(Some(writer))
         })?;
@@ -351,7 +351,9 @@ impl Remote {
     pub fn put_entry(&self, key: &Digest, entry: &Entry) -> Result<(), CacheError> {
         let bytes = serde_json::to_vec_pretty(entry)
             .map_err(|e| CacheError::InvalidEntry { key: *key, reason: e.to_string() })?;
-        self.create(&self.path("entries", key), bytes.into(), || format!("cannot store entry {key}"))
+        self.create(&self.path("entries", key), bytes.into(), || {
+            format!("cannot store entry {key}")
+        })
     }
 
     /// Uploads the objects of `entry` (those the bucket lacks), then the entry.
@@ -383,7 +385,8 @@ impl Remote {
             }
             Ok::<_, object_store::Error>(out)
         });
-        let metas = metas.map_err(|e| remote_error(&self.url, format!("cannot list {folder}/"), e))?;
+        let metas =
+            metas.map_err(|e| remote_error(&self.url, format!("cannot list {folder}/"), e))?;
         Ok(metas
             .into_iter()
             .filter_map(|m| {
@@ -455,7 +458,12 @@ impl Remote {
         serde_json::to_vec(&body).unwrap_or_default().into()
     }
 
-    fn held(self: &Arc<Self>, location: Path, e_tag: Option<String>, version: Option<String>) -> RemoteLease {
+    fn held(
+        self: &Arc<Self>,
+        location: Path,
+        e_tag: Option<String>,
+        version: Option<String>,
+    ) -> RemoteLease {
         let (stop, stopped) = mpsc::channel::<()>();
         let remote = Arc::clone(self);
         let version = Arc::new(Mutex::new(UpdateVersion { e_tag, version }));
@@ -475,7 +483,13 @@ impl Remote {
                 Err(_) => return,
             }
         });
-        RemoteLease { remote: Arc::clone(self), location, version, stop: Some(stop), renewer: Some(renewer) }
+        RemoteLease {
+            remote: Arc::clone(self),
+            location,
+            version,
+            stop: Some(stop),
+            renewer: Some(renewer),
+        }
     }
 }
 
@@ -682,7 +696,8 @@ impl Remote {
                 self.delete_entry(&key)?;
             }
         }
-        let now = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs() as i64).unwrap_or(0);
+        let now =
+            SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs() as i64).unwrap_or(0);
         let objects: BTreeMap<Digest, (u64, i64)> = self.objects()?.into_iter().collect();
         for (d, (size, modified)) in objects {
             if named.contains(&d) || now - modified < grace.as_secs() as i64 {

@@ -46,7 +46,11 @@ pub fn record(
 
 /// The last failure recorded for `stage`, if any. A record that is gone or damaged reads as
 /// none (it is only a note).
-pub fn last(store: &dyn Store, plan: &Plan<'_>, stage: usize) -> Result<Option<Failure>, CacheError> {
+pub fn last(
+    store: &dyn Store,
+    plan: &Plan<'_>,
+    stage: usize,
+) -> Result<Option<Failure>, CacheError> {
     let Some(digest) = store.get_ref(&ref_name(plan, stage))? else { return Ok(None) };
     match store.get_object(&digest) {
         Ok(bytes) => Ok(serde_json::from_slice(&bytes).ok()),

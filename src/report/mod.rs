@@ -199,7 +199,8 @@ pub fn report(
 
 /// Gathers the report of `plan` against `cache` (`None`: there is no cache yet).
 pub fn gather(plan: &Plan<'_>, cache: Option<&Cache>, cache_dir: &str) -> Result<Report> {
-    let states = engine::assess(plan, cache.map(|c| c as &dyn cache::Store), &BTreeSet::new()).context("cannot read the cache")?;
+    let states = engine::assess(plan, cache.map(|c| c as &dyn cache::Store), &BTreeSet::new())
+        .context("cannot read the cache")?;
     let mut stages = Vec::with_capacity(plan.stages.len());
     for (i, state) in states.iter().enumerate() {
         stages.push(stage_report(plan, &states, i, state, cache)?);

@@ -369,7 +369,10 @@ impl StageKind for Noise {
 
     fn validate(p: &Self::Params) -> Result<(), ParamError> {
         if p.bytes > 1 << 30 {
-            return Err(ParamError::new("bytes", format!("must be at most 1 GiB, got {}", p.bytes)));
+            return Err(ParamError::new(
+                "bytes",
+                format!("must be at most 1 GiB, got {}", p.bytes),
+            ));
         }
         Ok(())
     }

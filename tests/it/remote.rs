@@ -157,7 +157,11 @@ fn push_pull_and_gc_remote() {
     let push = remote_run(server, &a, &["push", "p.yaml"], &url).ok();
     assert!(push.stdout.contains(&format!("pushed {stages} entries")), "{}", push.stdout);
     let again = remote_run(server, &a, &["push", "p.yaml"], &url).ok();
-    assert!(again.stdout.contains(&format!("pushed 0 entries to {url} ({stages} were there")), "{}", again.stdout);
+    assert!(
+        again.stdout.contains(&format!("pushed 0 entries to {url} ({stages} were there")),
+        "{}",
+        again.stdout
+    );
     // A second variant (another constant) pushed too.
     let b_run = a.run(&["run", "p.yaml", "--set", "c.value=7", "--json"]).ok();
     remote_run(server, &a, &["push", "p.yaml", "--set", "c.value=7"], &url).ok();
@@ -184,7 +188,13 @@ fn push_pull_and_gc_remote() {
     let named: std::collections::BTreeSet<String> = first
         .outputs()
         .values()
-        .flat_map(|o| o.as_object().unwrap().values().map(|d| d.as_str().unwrap().to_string()).collect::<Vec<_>>())
+        .flat_map(|o| {
+            o.as_object()
+                .unwrap()
+                .values()
+                .map(|d| d.as_str().unwrap().to_string())
+                .collect::<Vec<_>>()
+        })
         .collect();
     let objects: std::collections::BTreeSet<String> = server
         .keys(bucket, "cache/objects/")
@@ -303,13 +313,18 @@ outputs:
     // visible yet; then the server is killed and started again.
     let start = Instant::now();
     while !server.log().contains("partNumber=") {
-        assert!(start.elapsed() < Duration::from_secs(120), "no part upload seen: {}", server.log());
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no part upload seen: {}",
+            server.log()
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
     // Visible only once completed (the completion is a POST with the upload id).
     let listed = server.keys("killed", "cache/objects/");
     let log = server.log();
-    let completed = log.lines().any(|l| l.contains("\"POST /killed/cache/objects/") && l.contains("uploadId="));
+    let completed =
+        log.lines().any(|l| l.contains("\"POST /killed/cache/objects/") && l.contains("uploadId="));
     assert!(listed.is_empty() || completed, "a partial upload is visible: {listed:?}");
     server.kill();
     server.restart();
@@ -352,7 +367,8 @@ fn assert_bucket_sound(server: &S3, bucket: &str) {
     for key in server.keys(bucket, "cache/entries/") {
         let entry: serde_json::Value = serde_json::from_slice(&server.get(bucket, &key)).unwrap();
         for d in entry["outputs"].as_object().unwrap().values() {
-            let want = format!("{bucket_prefix}/objects/{}", d.as_str().unwrap(), bucket_prefix = "cache");
+            let want =
+                format!("{bucket_prefix}/objects/{}", d.as_str().unwrap(), bucket_prefix = "cache");
             assert!(objects.contains(&want), "{key} names {want}, which is not there");
         }
     }
@@ -367,7 +383,8 @@ fn a_pipeline_on_slurm_with_a_remote_matches_a_local_run() {
     let here = local.run(&["run", "p.yaml", "--json"]).ok();
     let cluster = Project::new();
     cluster.file("p.yaml", FAN);
-    let mut c = with_remote(server, &cluster, &["run", "p.yaml", "--json", "--executor", "slurm"], &url);
+    let mut c =
+        with_remote(server, &cluster, &["run", "p.yaml", "--json", "--executor", "slurm"], &url);
     c.env("SLURM_CONF", &slurm().conf);
     let there = output(c).ok();
     assert_eq!(here.keys(), there.keys());

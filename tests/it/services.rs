@@ -138,7 +138,8 @@ impl S3 {
     /// Starts a server of its own on `port` (stopped when dropped, or by the watchdog when the
     /// test binary exits).
     pub fn start(port: u16) -> S3 {
-        let log = std::env::temp_dir().join(format!("pipeline-moto-{}-{port}.log", std::process::id()));
+        let log =
+            std::env::temp_dir().join(format!("pipeline-moto-{}-{port}.log", std::process::id()));
         let s3 = S3 { port, child: std::sync::Mutex::new(None), log };
         s3.launch();
         s3
@@ -163,7 +164,9 @@ impl S3 {
         let me = std::process::id();
         Command::new("sh")
             .arg("-c")
-            .arg(format!("while kill -0 {me} 2>/dev/null; do sleep 1; done; kill {pid} 2>/dev/null"))
+            .arg(format!(
+                "while kill -0 {me} 2>/dev/null; do sleep 1; done; kill {pid} 2>/dev/null"
+            ))
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -172,7 +175,9 @@ impl S3 {
         *self.child.lock().unwrap() = Some(child);
         let start = std::time::Instant::now();
         while http(self.port, "GET", "/", b"").is_err() {
-            if let Some(status) = self.child.lock().unwrap().as_mut().and_then(|c| c.try_wait().ok().flatten()) {
+            if let Some(status) =
+                self.child.lock().unwrap().as_mut().and_then(|c| c.try_wait().ok().flatten())
+            {
                 panic!(
                     "the S3 server `{program}` exited ({status}): {}",
                     std::fs::read_to_string(&self.log).unwrap_or_default()
@@ -209,7 +214,8 @@ impl S3 {
 
     /// A new bucket; the URL of a remote cache in it.
     pub fn bucket(&self, name: &str) -> String {
-        let (status, body) = http(self.port, "PUT", &format!("/{name}"), b"").expect("create bucket");
+        let (status, body) =
+            http(self.port, "PUT", &format!("/{name}"), b"").expect("create bucket");
         assert_eq!(status, 200, "PUT /{name}: {}", String::from_utf8_lossy(&body));
         format!("s3://{name}/cache")
     }
@@ -232,7 +238,11 @@ impl S3 {
                 .expect("list");
         let text = String::from_utf8_lossy(&body).into_owned();
         assert_eq!(status, 200, "list {bucket}: {text}");
-        text.split("<Key>").skip(1).filter_map(|k| k.split("</Key>").next()).map(str::to_string).collect()
+        text.split("<Key>")
+            .skip(1)
+            .filter_map(|k| k.split("</Key>").next())
+            .map(str::to_string)
+            .collect()
     }
 
     /// The bytes of one object.
@@ -244,7 +254,8 @@ impl S3 {
 
     /// Replaces one object.
     pub fn put(&self, bucket: &str, key: &str, bytes: &[u8]) {
-        let (status, body) = http(self.port, "PUT", &format!("/{bucket}/{key}"), bytes).expect("put");
+        let (status, body) =
+            http(self.port, "PUT", &format!("/{bucket}/{key}"), bytes).expect("put");
         assert_eq!(status, 200, "PUT {bucket}/{key}: {}", String::from_utf8_lossy(&body));
     }
 }

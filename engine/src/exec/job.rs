@@ -229,12 +229,10 @@ fn attempt(
                 }
             }
             (None, Some(writer)) => writer.commit()?,
-            (Some(_), Some(_)) => {
-                return failed(vec![format!(
-                    "the stage both returned and wrote output `{}` (this is a bug in the stage kind)",
-                    port.name
-                )])
-            }
+            (Some(_), Some(_)) => return failed(vec![format!(
+                "the stage both returned and wrote output `{}` (this is a bug in the stage kind)",
+                port.name
+            )]),
             (None, None) => {
                 return failed(vec![format!(
                     "the stage returned no output `{}` (this is a bug in the stage kind)",
@@ -267,12 +265,7 @@ type Loaded = Result<Result<Inputs, JobOutcome>, CacheError>;
 /// reads in parts ([`Stage::streamed_inputs`]: left in their file, checked against the digest,
 /// decoded row group by row group), or the outcome that stops the job: a corrupt or missing
 /// object, or bytes that are not an artifact of the port's type.
-fn load_inputs(
-    job: &Job,
-    kind: &dyn Stage,
-    store: &dyn Store,
-    key: Digest,
-) -> Loaded {
+fn load_inputs(job: &Job, kind: &dyn Stage, store: &dyn Store, key: Digest) -> Loaded {
     let mut artifacts = BTreeMap::new();
     let mut stored = Vec::new();
     let mut gathered: BTreeMap<&str, Vec<(&artifact::Tags, RecordBatch)>> = BTreeMap::new();
@@ -284,8 +277,9 @@ fn load_inputs(
         };
         let bad_input = |e: CacheError| -> Loaded {
             match e {
-            CacheError::Corrupt { digest, path } | CacheError::MissingObject { digest, path } => {
-                let path = path.display().to_string();
+                CacheError::Corrupt { digest, path }
+                | CacheError::MissingObject { digest, path } => {
+                    let path = path.display().to_string();
                     Ok(Err(JobOutcome::BadInput { input: input.name.clone(), digest, path }))
                 }
                 e => Err(e),
