@@ -68,7 +68,7 @@ pub use entry::Entry;
 pub use error::CacheError;
 pub use lock::KeyLock;
 pub use maintain::{GcReport, VerifyReport};
-pub use remote::{Layered, Remote, RemoteGcReport, RemoteLease, MULTIPART_ABOVE};
+pub use remote::{Layered, Listed, Remote, RemoteGcReport, RemoteLease, MULTIPART_ABOVE};
 pub use store::{Lease, Store};
 pub use stream::ObjectWriter;
 

@@ -76,6 +76,15 @@ impl std::fmt::Debug for Remote {
     }
 }
 
+/// One object or entry of a bucket listing, named by its digest or key.
+#[derive(Debug, Clone, Copy)]
+pub struct Listed {
+    pub digest: Digest,
+    pub size: u64,
+    /// When it was last written, in Unix seconds.
+    pub modified_unix: i64,
+}
+
 /// What a lease object says.
 #[derive(Debug, Serialize, Deserialize)]
 struct LeaseBody {
@@ -366,15 +375,15 @@ impl Remote {
 
     /// The keys of every entry in the bucket.
     pub fn entry_keys(&self) -> Result<Vec<Digest>, CacheError> {
-        Ok(self.list("entries")?.into_iter().map(|(d, _)| d).collect())
+        Ok(self.list("entries")?.into_iter().map(|l| l.digest).collect())
     }
 
-    /// Every object in the bucket with its size and last-modified time (Unix seconds).
-    pub fn objects(&self) -> Result<Vec<(Digest, (u64, i64))>, CacheError> {
+    /// Every object in the bucket with its size and last-modified time.
+    pub fn objects(&self) -> Result<Vec<Listed>, CacheError> {
         self.list("objects")
     }
 
-    fn list(&self, folder: &str) -> Result<Vec<(Digest, (u64, i64))>, CacheError> {
+    fn list(&self, folder: &str) -> Result<Vec<Listed>, CacheError> {
         self.count();
         let prefix = self.folder(folder);
         let metas = self.block(async {
@@ -390,8 +399,8 @@ impl Remote {
         Ok(metas
             .into_iter()
             .filter_map(|m| {
-                let name = m.location.filename()?.parse::<Digest>().ok()?;
-                Some((name, (m.size, m.last_modified.timestamp())))
+                let digest = m.location.filename()?.parse::<Digest>().ok()?;
+                Some(Listed { digest, size: m.size, modified_unix: m.last_modified.timestamp() })
             })
             .collect())
     }
@@ -698,7 +707,8 @@ impl Remote {
         }
         let now =
             SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs() as i64).unwrap_or(0);
-        let objects: BTreeMap<Digest, (u64, i64)> = self.objects()?.into_iter().collect();
+        let objects: BTreeMap<Digest, (u64, i64)> =
+            self.objects()?.into_iter().map(|l| (l.digest, (l.size, l.modified_unix))).collect();
         for (d, (size, modified)) in objects {
             if named.contains(&d) || now - modified < grace.as_secs() as i64 {
                 report.objects_kept += 1;

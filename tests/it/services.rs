@@ -46,15 +46,23 @@ fn start_slurm() -> Slurm {
          kill -9 {pids} 2>/dev/null; rm -rf '{}'",
         dir.display()
     );
-    Command::new("sh")
+    watchdog(&watch, "Slurm");
+    Slurm { conf: dir.join("slurm.conf") }
+}
+
+/// Runs `script` in the background, detached: it outlives this test binary (that is its job:
+/// stopping a service once the binary has exited), so the shell that starts it exits at once
+/// and is waited for, and the script itself is adopted by init.
+fn watchdog(script: &str, service: &str) {
+    let status = Command::new("sh")
         .arg("-c")
-        .arg(watch)
+        .arg(format!("({script}) </dev/null >/dev/null 2>&1 &"))
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::null())
-        .spawn()
-        .expect("cannot start the Slurm watchdog");
-    Slurm { conf: dir.join("slurm.conf") }
+        .status()
+        .unwrap_or_else(|e| panic!("cannot start the {service} watchdog: {e}"));
+    assert!(status.success(), "cannot start the {service} watchdog: {status}");
 }
 
 impl Slurm {
@@ -162,16 +170,10 @@ impl S3 {
             });
         let pid = child.id();
         let me = std::process::id();
-        Command::new("sh")
-            .arg("-c")
-            .arg(format!(
-                "while kill -0 {me} 2>/dev/null; do sleep 1; done; kill {pid} 2>/dev/null"
-            ))
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("cannot start the S3 watchdog");
+        watchdog(
+            &format!("while kill -0 {me} 2>/dev/null; do sleep 1; done; kill {pid} 2>/dev/null"),
+            "S3",
+        );
         *self.child.lock().unwrap() = Some(child);
         let start = std::time::Instant::now();
         while http(self.port, "GET", "/", b"").is_err() {

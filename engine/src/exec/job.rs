@@ -229,10 +229,12 @@ fn attempt(
                 }
             }
             (None, Some(writer)) => writer.commit()?,
-            (Some(_), Some(_)) => return failed(vec![format!(
+            (Some(_), Some(_)) => {
+                return failed(vec![format!(
                 "the stage both returned and wrote output `{}` (this is a bug in the stage kind)",
                 port.name
-            )]),
+            )])
+            }
             (None, None) => {
                 return failed(vec![format!(
                     "the stage returned no output `{}` (this is a bug in the stage kind)",
