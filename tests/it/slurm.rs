@@ -61,6 +61,18 @@ fn messages(r: &Run) -> Vec<(String, String)> {
         .collect()
 }
 
+/// The stages of the `submitted as slurm job …` messages in `--json` output, skipping a last
+/// line cut short by a kill.
+fn submissions(stdout: &str) -> Vec<String> {
+    stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|e| e["event"] == "message")
+        .filter(|e| e["text"].as_str().is_some_and(|t| t.starts_with("submitted as slurm job ")))
+        .map(|e| e["stage"].as_str().unwrap().to_string())
+        .collect()
+}
+
 fn read(p: &Project, path: &str) -> Vec<u8> {
     std::fs::read(p.join(path)).unwrap_or_else(|e| panic!("{path}: {e}"))
 }
@@ -186,7 +198,7 @@ fn a_killed_controller_reattaches_instead_of_submitting_again() {
     let mut first = spawn_slurm(&p);
     let id = sleep_job(&p, "id");
     first.kill().unwrap(); // SIGKILL: no chance to cancel anything
-    first.wait().unwrap();
+    let killed = finish(first);
     assert!(slurm().queue().contains(&id), "the job should outlive its controller");
     let second = run_slurm(&p, &["run", "p.yaml", "--json"]).ok();
     let texts = messages(&second);
@@ -194,7 +206,12 @@ fn a_killed_controller_reattaches_instead_of_submitting_again() {
         texts.contains(&("s".to_string(), format!("reattached to slurm job {id}"))),
         "{texts:?}"
     );
-    assert!(!texts.iter().any(|(s, t)| s == "s" && t.starts_with("submitted")), "{texts:?}");
+    // Over both controllers, each stage (one key each) went to Slurm at most once: `c` and
+    // `s` by the first, `t` by the second.
+    let mut submitted: Vec<String> = submissions(&killed.stdout);
+    submitted.extend(submissions(&second.stdout));
+    submitted.sort();
+    assert_eq!(submitted, ["c", "s", "t"], "{}\n{}", killed.stdout, second.stdout);
     assert_eq!(read(&p, "out/slept.txt"), slept_locally(SLOW));
     assert!(job_files(&p, ".id").is_empty());
 }
