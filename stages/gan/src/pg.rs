@@ -270,12 +270,31 @@ impl Trainer {
     where
         Q: Fn(Scored, &[f32]) -> f64 + Sync,
     {
+        let m = config.batch_size;
+        let z = self.noise("noise", self.iteration, m)?;
+        let real = self.real_batch(data, m)?;
+        self.pg_step_on(&z, &real, config, opts, state, quality)
+    }
+
+    /// [`Trainer::pg_step`] on a given noise batch `z` (m, z_dim) and real batch `real`
+    /// (m, 1, r, r, r) instead of the iteration's draws (for fixtures made by other frameworks).
+    pub fn pg_step_on<Q>(
+        &mut self,
+        z: &Tensor,
+        real: &Tensor,
+        config: &TrainConfig,
+        opts: &PgOptions,
+        state: &mut PgState,
+        quality: &Q,
+    ) -> Result<LogRow>
+    where
+        Q: Fn(Scored, &[f32]) -> f64 + Sync,
+    {
         let start = Instant::now();
         let m = config.batch_size;
         let it = self.iteration;
         let per = self.arch.resolution.pow(3);
-        let z = self.noise("noise", it, m)?;
-        let real = self.real_batch(data, m)?;
+        let (z, real) = (z.clone(), real.clone());
         // Eval mode before the train-mode forward, which moves the running statistics.
         let eval = match opts.quality_mode {
             QualityMode::Eval => Some(self.generator.forward(&z, Mode::Eval)?.detach()),

@@ -264,10 +264,22 @@ impl Trainer {
     /// One plain training iteration: D step on a real and a generated batch (gated), then the
     /// non-saturating G step.
     pub fn train_step(&mut self, data: &Dataset, config: &TrainConfig) -> Result<LogRow> {
-        let start = Instant::now();
         let m = config.batch_size;
         let z = self.noise("noise", self.iteration, m)?;
         let real = self.real_batch(data, m)?;
+        self.train_step_on(&z, &real, config)
+    }
+
+    /// [`Trainer::train_step`] on a given noise batch `z` (m, z_dim) and real batch `real`
+    /// (m, 1, r, r, r) instead of the iteration's draws (for fixtures made by other frameworks).
+    pub fn train_step_on(
+        &mut self,
+        z: &Tensor,
+        real: &Tensor,
+        config: &TrainConfig,
+    ) -> Result<LogRow> {
+        let start = Instant::now();
+        let (z, real) = (z.clone(), real.clone());
         let fake = self.generator.forward(&z, Mode::Train)?;
         let (loss_d, d_real, d_fake, d_updated) =
             self.d_step(&real, &fake.detach(), config, true, None, None)?;
