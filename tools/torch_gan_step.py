@@ -13,8 +13,8 @@ For every case it writes, under stages/gan/tests/fixtures/torch_step/:
 - `<case>.expected.safetensors`: the inputs (`input.z`, `input.real` as bytes, `input.eval_z`,
   for the finetune `input.quality_offset`), PyTorch's gradient of every learned tensor
   (`grad.<name>`: the discriminator's from its loss, the generator's from its loss), the state
-  after the iteration (`after.<name>` for weights and batch-norm running statistics; for the
-  finetune, which starts from non-zero Adam moments, also `after.adam.v.<name>`), the
+  after the iteration (`after.<name>` for weights and batch-norm running statistics,
+  `after.adam.v.<name>` for Adam's second moment of every learned tensor), the
   generator's evaluation-mode samples of `input.eval_z` (`eval.samples`) and the
   discriminator's evaluation-mode logits of the real batch (`eval.d_logits`) after the
   iteration; the metadata key `fixture` holds the configuration and the scalars (losses, mean D
@@ -418,7 +418,7 @@ def write_case(case, kind, arch, state, cfg, inputs, note):
     tensors.update({f"grad.{n}": g.numpy().astype(np.float32) for n, g in grads.items()})
     for name in shapes(arch):
         tensors[f"after.{name}"] = after[name]
-        if is_param(name) and kind == "pg":
+        if is_param(name):
             tensors[f"after.adam.v.{name}"] = after[f"adam.v.{name}"]
     tensors["eval.samples"] = f32(samples)
     tensors["eval.d_logits"] = f32(logits)

@@ -2,9 +2,9 @@
 //! the numbers in `fixtures/torch_step/` were written once by `tools/torch_gan_step.py`, an
 //! independent PyTorch implementation of the specification, from the same starting checkpoint
 //! and the same batches. Compared: both losses and the mean D outputs, the gradient of every
-//! learned tensor, every weight after the Adam step, the batch-norm running statistics, the
-//! generator's evaluation-mode samples and the discriminator's evaluation-mode logits (and, for
-//! the finetune, the quality statistics, the weights' summaries and Adam's second moments).
+//! learned tensor, every weight and Adam's second moment after the step, the batch-norm running
+//! statistics, the generator's evaluation-mode samples and the discriminator's evaluation-mode
+//! logits (and, for the finetune, the quality statistics and the weights' summaries).
 //!
 //! The expected numbers are PyTorch's in float64 from float32 inputs, that is the exact answer;
 //! our float32 result must be within [`TOL`] of it in the measure of [`rel_err`].
@@ -20,11 +20,12 @@
 //! float32 run is 1.3e-5 off in `train_a` — so its error is measured against Σ|δ|, the
 //! standard measure for a sum: |a − b| / Σ|δ| = [`rel_err`] / condition.
 //!
-//! Adam's second moments are compared for the finetune only, which starts from non-zero
-//! moments. `train::adam` computes 1 − β₂ in float32 (1 − 0.999f32 = 0.000999987, 1.3e-5 off
-//! 0.001), so after a first step, where v = (1 − β₂)g², v is 1.3e-5 off PyTorch's (the weights
-//! move by 6e-6 of lr less, well within tolerance); in the finetune v₀ dominates and v agrees to
-//! 9.7e-6. Computing 1 − β₁ and 1 − β₂ in f64 before the cast removes the difference (issue 17).
+//! Adam's second moments are compared in every case: after a first step (`train_a`, `train_b`)
+//! v = (1 − β₂)g², which holds 1 − β₂ to 1e-5 — computed in float32, 1 − 0.999f32 is
+//! 0.000999987, 1.3e-5 off PyTorch's 0.001, and so was v until `train::adam` took 1 − β₁ and
+//! 1 − β₂ in float64 before the cast, as PyTorch does with its Python floats (issue 17); in the
+//! finetune v₀ ≠ 0 dominates. After a first step the output bias's v = (1 − β₂)g² has twice its
+//! gradient's relative error and is held to the same measure, against 2Σ|δ|.
 
 use std::collections::BTreeMap;
 
@@ -158,8 +159,8 @@ fn flat(t: &Tensor) -> Vec<f64> {
 }
 
 /// Compares the state after the iteration (weights, running statistics, step counts, the
-/// gradients read back from Adam's moments, second moments where the fixture has them) and the
-/// evaluation-mode outputs.
+/// gradients read back from Adam's moments, Adam's second moments) and the evaluation-mode
+/// outputs.
 fn compare_state(t: &mut Trainer, start: &Checkpoint, fx: &Expected, report: &mut Report) {
     let after = t.checkpoint().unwrap();
     let steps = &fx.meta["steps_after"];
@@ -183,22 +184,35 @@ fn compare_state(t: &mut Trainer, start: &Checkpoint, fx: &Expected, report: &mu
             .zip(m0)
             .map(|(&a, &b)| (a as f64 - beta1 * b as f64) / (1.0 - beta1))
             .collect();
+        let v = f64s(&after.tensors[&format!("adam.v.{name}")].1);
+        let want_v = fx.values(&format!("after.adam.v.{name}"));
+        let first_step = start.tensors[&format!("adam.v.{name}")].1.iter().all(|&x| x == 0.0);
         let want = fx.values(&format!("grad.{name}"));
         if name == output_bias {
             // A sum of m·r³ terms of both signs: its error relative to Σ|terms| (see the
             // module documentation); the plain relative error is reported beside it.
             let cond = fx.scalar("output_bias_condition");
             let plain = rel_err(&grad, want);
-            report.rows.push(("gradient, output bias / Σ|terms|", name, plain / cond));
+            report.rows.push(("gradient, output bias / Σ|terms|", name.clone(), plain / cond));
             report.info.push(format!("output bias gradient, plain relative error {plain:.2e}"));
+            if first_step {
+                // v = (1 − β₂)g²: twice the gradient's relative error, held to the same measure.
+                let plain_v = rel_err(&v, want_v);
+                report.rows.push((
+                    "adam second moment, output bias / 2Σ|terms|",
+                    name,
+                    plain_v / (2.0 * cond),
+                ));
+                report
+                    .info
+                    .push(format!("output bias second moment, plain relative error {plain_v:.2e}"));
+                continue;
+            }
+            report.add("adam second moment", &name, &v, want_v);
             continue;
         }
+        report.add("adam second moment", &name, &v, want_v);
         report.add("gradient", &name, &grad, want);
-        let v = format!("after.adam.v.{name}");
-        if fx.tensors.contains_key(&v) {
-            let got = f64s(&after.tensors[&format!("adam.v.{name}")].1);
-            report.add("adam second moment", &name, &got, fx.values(&v));
-        }
     }
     let samples = t.generator.forward(&fx.tensor("input.eval_z"), Mode::Eval).unwrap();
     report.add("eval-mode sample", "G(eval_z)", &flat(&samples), fx.values("eval.samples"));

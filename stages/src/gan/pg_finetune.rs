@@ -253,7 +253,8 @@ impl StageKind for PgFinetune {
     const KIND: &'static str = "pg_finetune";
     // 2: the log table lost its wall-time column. 3: `weights`, `d_update` (default `always`,
     // was the gate), `discriminator`, `quality_mode`, `surrogate`; the log's diagnostics.
-    const VERSION: u32 = 3;
+    // 4: Adam (the GAN's and the surrogate's) takes 1 − β₁ and 1 − β₂ in f64.
+    const VERSION: u32 = 4;
     const DOC: &'static str =
         "policy-gradient finetune of a trained GAN by a black-box quality (Algorithm 1), its constant-weight control and the paper's proposed variants";
     const INPUTS: &'static [Port] = &[

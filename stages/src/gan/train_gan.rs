@@ -95,8 +95,9 @@ impl TrainGanParams {
 impl StageKind for TrainGan {
     type Params = TrainGanParams;
     const KIND: &'static str = "train_gan";
-    // 2: the log table lost its wall-time column.
-    const VERSION: u32 = 2;
+    // 2: the log table lost its wall-time column. 3: Adam takes 1 − β₁ and 1 − β₂ in f64 (the
+    // second moments, so the weights, change in their last bits).
+    const VERSION: u32 = 3;
     const DOC: &'static str = "3D-DCGAN training on voxels (optionally resumed from a checkpoint)";
     const INPUTS: &'static [Port] = &[
         Port::new("data", VOXELS, "the training objects"),

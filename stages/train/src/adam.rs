@@ -126,6 +126,8 @@ impl Adam {
                         moments: Mutex::new((m, v)),
                         beta1: c.beta1 as f32,
                         beta2: c.beta2 as f32,
+                        one_minus_beta1: (1.0 - c.beta1) as f32,
+                        one_minus_beta2: (1.0 - c.beta2) as f32,
                         eps: c.eps as f32,
                         step_size: step_size as f32,
                         sqrt_bc2: sqrt_bc2 as f32,
@@ -159,6 +161,11 @@ struct HostStep<'a> {
     moments: Mutex<(&'a mut Vec<f32>, &'a mut Vec<f32>)>,
     beta1: f32,
     beta2: f32,
+    /// 1 − β₁ and 1 − β₂ computed in f64 and rounded once, as PyTorch does with its Python
+    /// floats: `1.0 - 0.999f32` is 0.000999987, 1.3e-5 off 0.001, and so is v after a first
+    /// step (`tests/torch_step.rs` of the gan stages compares v to PyTorch's).
+    one_minus_beta1: f32,
+    one_minus_beta2: f32,
     eps: f32,
     step_size: f32,
     sqrt_bc2: f32,
@@ -183,6 +190,7 @@ impl InplaceOp1 for HostStep<'_> {
         let (m, v) = &mut *guard;
         let (b1, b2, eps, ss, sb) =
             (self.beta1, self.beta2, self.eps, self.step_size, self.sqrt_bc2);
+        let (c1, c2) = (self.one_minus_beta1, self.one_minus_beta2);
         cpu::with_slice(&self.grad, |g: &[f32]| {
             p.par_chunks_mut(CHUNK)
                 .zip(m.par_chunks_mut(CHUNK))
@@ -191,8 +199,8 @@ impl InplaceOp1 for HostStep<'_> {
                 .for_each(|(((p, m), v), g)| {
                     for i in 0..p.len() {
                         let gi = g[i];
-                        m[i] = b1 * m[i] + (1.0 - b1) * gi;
-                        v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                        m[i] = b1 * m[i] + c1 * gi;
+                        v[i] = b2 * v[i] + c2 * gi * gi;
                         p[i] -= ss * m[i] / (v[i].sqrt() / sb + eps);
                     }
                 });
