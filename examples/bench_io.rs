@@ -15,6 +15,15 @@ use serde_json::{json, Value};
 use stages::artifacts::voxels::Voxels;
 use stages::artifacts::{meshes, scores, MESHES, SCORES, VOXELS};
 
+// The allocator and setting of the `pipeline` binary (src/main.rs), in which stages do this I/O.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+fn retain_freed_memory() {
+    // SAFETY: a plain setter of a process-wide allocator option (15: `mi_option_purge_delay`).
+    unsafe { libmimalloc_sys::mi_option_set(15, -1) };
+}
+
 fn best<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
     let mut best = f64::INFINITY;
     let mut last = None;
@@ -28,6 +37,7 @@ fn best<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, T) {
 }
 
 fn main() {
+    retain_freed_memory();
     let files: Vec<String> = std::env::args().skip(1).collect();
     let mut out = serde_json::Map::new();
     for path in &files {

@@ -2,8 +2,9 @@
 //! stored as they are.
 //!
 //! The same table always gives the same bytes (so the same digest): compression is zstd at a
-//! fixed level, `created_by` is fixed, statistics and page indexes (which could differ between
-//! library versions) are off, and row groups end where the table's content says (after 64 Ki
+//! fixed level, each column's encoding is fixed by its type (see [`writer_properties`]),
+//! `created_by` is fixed, statistics and page indexes (which could differ between library
+//! versions) are off, and row groups end where the table's content says (after 64 Ki
 //! rows, or after the row at which the rows' values reach 16 MiB), not where a writer happened
 //! to hand over its batches: [`TableEncoder`] encodes a table pushed in any number of batches to
 //! the same bytes as [`table_to_parquet`] encodes it whole, one row group at a time (its
@@ -31,8 +32,8 @@ use parquet::arrow::arrow_reader::{
     ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
 };
 use parquet::arrow::arrow_writer::{compute_leaves, ArrowRowGroupWriterFactory};
-use parquet::arrow::{ArrowWriter, ProjectionMask};
-use parquet::basic::{Compression, ZstdLevel};
+use parquet::arrow::{ArrowSchemaConverter, ArrowWriter, ProjectionMask};
+use parquet::basic::{Compression, Encoding, Type as PhysicalType, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties, WriterVersion};
 use parquet::file::reader::{ChunkReader, Length};
@@ -47,7 +48,7 @@ pub const TYPE_KEY: &str = "pipeline.artifact";
 pub const VERSION_KEY: &str = "pipeline.artifact_version";
 /// The `created_by` of every Parquet file (fixed: it must not change the bytes between builds).
 pub const CREATED_BY: &str = "pipeline";
-const ZSTD_LEVEL: i32 = 3;
+const ZSTD_LEVEL: i32 = 1;
 /// A row group ends after this many rows…
 pub const ROW_GROUP_ROWS: usize = 65536;
 /// …or after the row at which the values of its rows reach this many bytes (as Arrow holds
@@ -129,9 +130,16 @@ pub fn decode(bytes: Vec<u8>, ty: &ArtifactType) -> Result<Artifact, ArtifactErr
     }
 }
 
-/// The fixed writer properties.
-pub fn writer_properties(ty: &ArtifactType) -> WriterProperties {
-    WriterProperties::builder()
+/// The fixed writer properties of a table with `schema`: zstd at level 1 (pyarrow's default),
+/// and each leaf column encoded by its physical type, chosen for speed first: floats split by
+/// byte stream (`BYTE_STREAM_SPLIT`: the exponent bytes of neighbouring values compress
+/// together), integers as deltas (`DELTA_BINARY_PACKED`: ids and face indices are nearly
+/// sequential), strings and variable-length binaries dictionary-encoded (names repeat), the
+/// rest plain. Dictionaries are off elsewhere: building one hashes every value and is dropped
+/// anyway when the values do not repeat (coordinates, packed voxel grids). pyarrow, polars,
+/// DuckDB and Spark read all of these encodings.
+pub fn writer_properties(ty: &ArtifactType, schema: &Schema) -> WriterProperties {
+    let mut builder = WriterProperties::builder()
         .set_writer_version(WriterVersion::PARQUET_1_0)
         .set_compression(Compression::ZSTD(ZstdLevel::try_new(ZSTD_LEVEL).unwrap_or_default()))
         .set_created_by(CREATED_BY.to_string())
@@ -140,11 +148,28 @@ pub fn writer_properties(ty: &ArtifactType) -> WriterProperties {
         .set_offset_index_disabled(true)
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
         .set_max_row_group_bytes(None)
+        .set_dictionary_enabled(false)
         .set_key_value_metadata(Some(vec![
             KeyValue::new(TYPE_KEY.to_string(), ty.name.to_string()),
             KeyValue::new(VERSION_KEY.to_string(), ty.version.to_string()),
-        ]))
-        .build()
+        ]));
+    // A schema Parquet cannot hold fails when the writer is made, with the writer's own error.
+    if let Ok(descr) = ArrowSchemaConverter::new().convert(schema) {
+        for column in descr.columns() {
+            let path = column.path().clone();
+            builder = match column.physical_type() {
+                PhysicalType::FLOAT | PhysicalType::DOUBLE => {
+                    builder.set_column_encoding(path, Encoding::BYTE_STREAM_SPLIT)
+                }
+                PhysicalType::INT32 | PhysicalType::INT64 => {
+                    builder.set_column_encoding(path, Encoding::DELTA_BINARY_PACKED)
+                }
+                PhysicalType::BYTE_ARRAY => builder.set_column_dictionary_enabled(path, true),
+                _ => builder,
+            };
+        }
+    }
+    builder.build()
 }
 
 /// Parquet bytes of `batch`, tagged as `ty`.
@@ -173,8 +198,9 @@ pub struct TableEncoder<W: Write + Send> {
 impl<W: Write + Send> TableEncoder<W> {
     /// An encoder of a table with `schema` (its metadata included), tagged as `ty`.
     pub fn new(out: W, schema: SchemaRef, ty: &ArtifactType) -> Result<Self, ArtifactError> {
-        let writer = ArrowWriter::try_new(out, Arc::clone(&schema), Some(writer_properties(ty)))
-            .map_err(ArtifactError::Write)?;
+        let writer =
+            ArrowWriter::try_new(out, Arc::clone(&schema), Some(writer_properties(ty, &schema)))
+                .map_err(ArtifactError::Write)?;
         let (file, factory) = writer.into_serialized_writer().map_err(ArtifactError::Write)?;
         Ok(Self {
             file,
@@ -479,12 +505,34 @@ impl TableFile {
         self.read(None, self.num_rows())
     }
 
-    /// The rows of one row group (or all), each top-level column decoded on its own task.
+    /// The rows of one row group (or all), each top-level column of each row group decoded on
+    /// its own task, then each column's parts joined in row-group order.
     fn read(&self, group: Option<usize>, rows: usize) -> Result<RecordBatch, ArtifactError> {
         let count = self.schema.fields().len();
-        let columns = (0..count)
+        let meta = self.metadata.metadata();
+        let groups: Vec<(Option<usize>, usize)> = match group {
+            Some(_) => vec![(group, rows)],
+            None if meta.num_row_groups() > 1 => (0..meta.num_row_groups())
+                .map(|g| (Some(g), usize::try_from(meta.row_group(g).num_rows()).unwrap_or(0)))
+                .collect(),
+            None => vec![(None, rows)],
+        };
+        let parts = (0..count * groups.len())
             .into_par_iter()
-            .map(|c| self.read_column(group, rows, c))
+            .map(|task| {
+                let (g, rows) = groups[task % groups.len()];
+                self.read_column(g, rows, task / groups.len())
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let columns = parts
+            .chunks(groups.len())
+            .map(|parts| match parts {
+                [one] => Ok(Arc::clone(one)),
+                _ => {
+                    let refs: Vec<&dyn Array> = parts.iter().map(|a| a.as_ref()).collect();
+                    arrow::compute::concat(&refs).map_err(ArtifactError::Arrow)
+                }
+            })
             .collect::<Result<Vec<_>, _>>()?;
         RecordBatch::try_new_with_options(
             Arc::clone(&self.schema),
@@ -841,6 +889,54 @@ mod tests {
     }
 
     #[test]
+    fn columns_are_encoded_by_their_type_and_extreme_values_survive() {
+        use arrow::array::{FixedSizeBinaryArray, Float32Array, Int64Array, StringArray};
+        let floats = [0.0, -0.0, f32::MIN_POSITIVE / 2.0, f32::MAX, f32::NEG_INFINITY, f32::NAN];
+        let rows = 6;
+        let schema = Schema::new(vec![
+            Field::new("id", DataType::UInt32, false),
+            Field::new("delta", DataType::Int64, false),
+            Field::new("x", DataType::Float32, false),
+            Field::new("name", DataType::Utf8, false),
+            Field::new("grid", DataType::FixedSizeBinary(2), false),
+        ]);
+        let batch = RecordBatch::try_new(
+            Arc::new(schema),
+            vec![
+                Arc::new(UInt32Array::from(vec![u32::MAX, 0, u32::MAX, 1, 0x8000_0000, 7])),
+                Arc::new(Int64Array::from(vec![i64::MIN, i64::MAX, 0, -1, i64::MAX, i64::MIN])),
+                Arc::new(Float32Array::from(floats.to_vec())),
+                Arc::new(StringArray::from(vec!["a", "b", "a", "a", "b", "a"])),
+                Arc::new(
+                    FixedSizeBinaryArray::try_from_iter((0..rows as u8).map(|i| [i, 255 - i]))
+                        .unwrap(),
+                ),
+            ],
+        )
+        .unwrap();
+        let bytes = table_to_parquet(&batch, &T).unwrap();
+        let file = TableFile::from_bytes(bytes.clone()).unwrap();
+        let back = file.read_all().unwrap();
+        // Float values compared by their bits: -0.0 and NaN included.
+        let bits = |b: &RecordBatch| -> Vec<u32> {
+            let x = b.column(2).as_primitive::<arrow::datatypes::Float32Type>();
+            x.values().iter().map(|v| v.to_bits()).collect()
+        };
+        assert_eq!(bits(&back), bits(&batch));
+        for c in [0, 1, 3, 4] {
+            assert_eq!(back.column(c), batch.column(c), "column {c}");
+        }
+        let reader = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::from(bytes)).unwrap();
+        let group = reader.metadata().row_group(0);
+        let encodings = |c: usize| group.column(c).encodings().collect::<Vec<_>>();
+        assert!(encodings(0).contains(&Encoding::DELTA_BINARY_PACKED), "{:?}", encodings(0));
+        assert!(encodings(1).contains(&Encoding::DELTA_BINARY_PACKED), "{:?}", encodings(1));
+        assert!(encodings(2).contains(&Encoding::BYTE_STREAM_SPLIT), "{:?}", encodings(2));
+        assert!(encodings(3).contains(&Encoding::RLE_DICTIONARY), "{:?}", encodings(3));
+        assert_eq!(encodings(4), [Encoding::PLAIN], "no dictionary for fixed-size binaries");
+    }
+
+    #[test]
     fn files_are_stored_as_they_are_and_forms_are_checked() {
         let png =
             ArtifactType { name: "figure", form: Form::File { extension: "png" }, version: 1 };
@@ -861,8 +957,12 @@ mod tests {
     /// one `ArrowWriter` fed the whole table.
     fn plain_arrow_writer(batch: &RecordBatch) -> Vec<u8> {
         let mut out = Vec::new();
-        let mut w =
-            ArrowWriter::try_new(&mut out, batch.schema(), Some(writer_properties(&T))).unwrap();
+        let mut w = ArrowWriter::try_new(
+            &mut out,
+            batch.schema(),
+            Some(writer_properties(&T, &batch.schema())),
+        )
+        .unwrap();
         w.write(batch).unwrap();
         w.close().unwrap();
         out

@@ -66,16 +66,25 @@ pub fn solids_and_voids(mesh: &Mesh) -> (usize, usize) {
         let v = mesh.vertices[i as usize];
         std::array::from_fn(|k| v[k] as f64 - center[k])
     };
-    let mut volume = std::collections::HashMap::<usize, f64>::new();
+    // The volume enclosed by each component, indexed by its root; `None` for vertices that
+    // are no face's root.
+    let mut volume: Vec<Option<f64>> = vec![None; n];
     for f in mesh.faces.iter().filter(|f| valid(f)) {
         let (a, b, c) = (at(f[0]), at(f[1]), at(f[2]));
         let cross =
             [b[1] * c[2] - b[2] * c[1], b[2] * c[0] - b[0] * c[2], b[0] * c[1] - b[1] * c[0]];
         let v = (a[0] * cross[0] + a[1] * cross[1] + a[2] * cross[2]) / 6.0;
-        *volume.entry(uf.find(f[0] as usize)).or_insert(0.0) += v;
+        *volume[uf.find(f[0] as usize)].get_or_insert(0.0) += v;
     }
-    let voids = volume.values().filter(|&&v| v < 0.0).count();
-    (volume.len() - voids, voids)
+    let (mut solids, mut voids) = (0, 0);
+    for v in volume.into_iter().flatten() {
+        if v < 0.0 {
+            voids += 1;
+        } else {
+            solids += 1;
+        }
+    }
+    (solids, voids)
 }
 
 /// The number of connected components of the occupied voxels of `grid`.

@@ -89,19 +89,12 @@ fn build(meshes: &[(u32, Mesh)], names: Option<&[String]>) -> RecordBatch {
     let vertices = list_column(
         DataType::Float32,
         meshes.iter().map(|(_, m)| m.vertices.len()),
-        Arc::new(Float32Array::from(
-            meshes
-                .iter()
-                .flat_map(|(_, m)| m.vertices.iter().flatten().copied())
-                .collect::<Vec<_>>(),
-        )),
+        Arc::new(Float32Array::from(flat(meshes, |m| m.vertices.as_flattened()))),
     );
     let faces = list_column(
         DataType::UInt32,
         meshes.iter().map(|(_, m)| m.faces.len()),
-        Arc::new(UInt32Array::from(
-            meshes.iter().flat_map(|(_, m)| m.faces.iter().flatten().copied()).collect::<Vec<_>>(),
-        )),
+        Arc::new(UInt32Array::from(flat(meshes, |m| m.faces.as_flattened()))),
     );
     let mut columns: Vec<ArrayRef> = vec![Arc::new(ids), vertices, faces];
     if let Some(names) = names {
@@ -109,6 +102,15 @@ fn build(meshes: &[(u32, Mesh)], names: Option<&[String]>) -> RecordBatch {
     }
     RecordBatch::try_new(schema(names.is_some()), columns)
         .expect("consistent columns: this is a bug in pipeline")
+}
+
+/// The values of every mesh's `part`, one after the other.
+fn flat<T: Copy>(meshes: &[(u32, Mesh)], part: impl Fn(&Mesh) -> &[T]) -> Vec<T> {
+    let mut out = Vec::with_capacity(meshes.iter().map(|(_, m)| part(m).len()).sum());
+    for (_, mesh) in meshes {
+        out.extend_from_slice(part(mesh));
+    }
+    out
 }
 
 fn list_column(item: DataType, lengths: impl Iterator<Item = usize>, flat: ArrayRef) -> ArrayRef {
@@ -155,10 +157,8 @@ fn read(batch: &RecordBatch, finite: bool) -> Result<Vec<(u32, Mesh)>, MeshesErr
         let fail = |message: String| MeshesError::Row { row, id, message };
         let v = vertices.row(row).map_err(|m| fail(format!("vertices: {m}")))?;
         let f = faces.row(row).map_err(|m| fail(format!("faces: {m}")))?;
-        let mesh = Mesh {
-            vertices: v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            faces: f.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-        };
+        let mesh =
+            Mesh { vertices: v.as_chunks::<3>().0.to_vec(), faces: f.as_chunks::<3>().0.to_vec() };
         let non_finite = |p: &[f32; 3]| p.iter().any(|c| !c.is_finite());
         if let Some(i) = mesh.vertices.iter().position(non_finite).filter(|_| finite) {
             return Err(fail(format!("vertex {i} is not finite: {:?}", mesh.vertices[i])));
@@ -261,7 +261,8 @@ impl<T: arrow::datatypes::ArrowPrimitiveType> Triples<'_, T> {
         let (start, end) = (offsets[row] as usize, offsets[row + 1] as usize);
         let (lo, hi) = match self.inner {
             Inner::Fixed(inner) => {
-                if let Some(i) = (start..end).find(|&i| inner.is_null(i)) {
+                let nulls = inner.null_count() > 0;
+                if let Some(i) = (start..end).filter(|_| nulls).find(|&i| inner.is_null(i)) {
                     return Err(format!("null element {}", i - start));
                 }
                 // A fixed-size list's values are sliced with it: element i starts at value 3·i.
@@ -281,7 +282,8 @@ impl<T: arrow::datatypes::ArrowPrimitiveType> Triples<'_, T> {
                 (inner_offsets[start] as usize, inner_offsets[end] as usize)
             }
         };
-        if let Some(i) = (lo..hi).find(|&i| self.flat.is_null(i)) {
+        let nulls = self.flat.null_count() > 0;
+        if let Some(i) = (lo..hi).filter(|_| nulls).find(|&i| self.flat.is_null(i)) {
             return Err(format!("null coordinate in element {}", (i - lo) / 3));
         }
         Ok(&self.flat.values()[lo..hi])

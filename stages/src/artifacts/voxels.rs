@@ -353,8 +353,7 @@ impl<'a> VoxelsView<'a> {
         let n = self.resolution;
         let data = match &self.column {
             GridColumn::Occupancy { array, .. } => {
-                let bytes = self.bits(row, *array)?;
-                (0..n * n * n).map(|i| f32::from(bytes[i / 8] >> (i % 8) & 1)).collect()
+                unpack_bits_as_floats(self.bits(row, *array)?, n * n * n)
             }
             GridColumn::Density { array, values, offsets } => {
                 self.values(row, *array, values, offsets)?.to_vec()
@@ -420,12 +419,60 @@ pub fn pack_bits(bits: &[bool], out: &mut [u8]) {
 
 /// Unpack the first `count` bits, least significant bit first.
 pub fn unpack_bits(bytes: &[u8], count: usize) -> Vec<bool> {
-    (0..count).map(|i| bytes[i / 8] >> (i % 8) & 1 == 1).collect()
+    let mut out = vec![false; count.next_multiple_of(8)];
+    for (bits, &byte) in out.chunks_exact_mut(8).zip(&bytes[..count.div_ceil(8)]) {
+        bits.copy_from_slice(&BITS[usize::from(byte)]);
+    }
+    out.truncate(count);
+    out
 }
+
+/// The first `count` bits of `bytes` (least significant first) as 0.0 and 1.0.
+pub fn unpack_bits_as_floats(bytes: &[u8], count: usize) -> Vec<f32> {
+    let mut out = vec![0.0; count.next_multiple_of(8)];
+    for (cells, &byte) in out.chunks_exact_mut(8).zip(&bytes[..count.div_ceil(8)]) {
+        for (bit, cell) in cells.iter_mut().enumerate() {
+            *cell = f32::from(byte >> bit & 1);
+        }
+    }
+    out.truncate(count);
+    out
+}
+
+/// The eight bits of every byte, least significant first.
+static BITS: [[bool; 8]; 256] = {
+    let mut table = [[false; 8]; 256];
+    let mut byte = 0;
+    while byte < 256 {
+        let mut bit = 0;
+        while bit < 8 {
+            table[byte][bit] = byte >> bit & 1 == 1;
+            bit += 1;
+        }
+        byte += 1;
+    }
+    table
+};
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unpacking_matches_bit_by_bit_reading() {
+        let bytes: Vec<u8> =
+            (0..40u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+        for count in [0, 1, 7, 8, 9, 63, 64, 65, 319, 320] {
+            let naive: Vec<bool> = (0..count).map(|i| bytes[i / 8] >> (i % 8) & 1 == 1).collect();
+            assert_eq!(unpack_bits(&bytes, count), naive, "{count} bits");
+            let floats: Vec<f32> = naive.iter().map(|&b| if b { 1.0 } else { 0.0 }).collect();
+            assert_eq!(unpack_bits_as_floats(&bytes, count), floats, "{count} bits as floats");
+        }
+        assert_eq!(
+            unpack_bits(&[0b1000_0001], 8),
+            [true, false, false, false, false, false, false, true]
+        );
+    }
 
     fn occupancy_sample() -> Voxels {
         let n = 4;
