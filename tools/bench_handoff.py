@@ -8,6 +8,8 @@ reader/writer (examples/bench_io.rs) and through pyarrow on the same files; peak
 
     python3 tools/bench_handoff.py --pipeline target/release/pipeline \\
         --bench-io target/release/examples/bench_io [--count 567] [--noise DENSITY]
+    python3 tools/bench_handoff.py --record     # builds both (dev profile at opt-level 3) and
+                                               # keeps the JSON under docs/bench/ (bench_record.py)
 
 Volumes: random objects of the CSG prior at 32³ (`pipeline exec csg_prior --set count=COUNT`,
 the volumes of the README's remesh benchmark), or with `--noise DENSITY` voxels occupied
@@ -17,6 +19,7 @@ may be shared. Needs pyarrow, numpy, scikit-image and trimesh.
 """
 
 import argparse
+import datetime
 import io
 import json
 import os
@@ -74,19 +77,36 @@ def pyarrow_io(path, runs=5):
         t = time.perf_counter()
         pq.write_table(table, sink, compression="zstd")
         write = min(write, time.perf_counter() - t)
-    return {"read_s": read, "write_s": write, "file_mb": len(sink.getvalue()) / 1e6}
+    # pyarrow reading the file it wrote itself (its own encodings: dictionaries, plain floats).
+    own = sink.getvalue()
+    read_own = float("inf")
+    for _ in range(runs):
+        t = time.perf_counter()
+        pq.read_table(io.BytesIO(own))
+        read_own = min(read_own, time.perf_counter() - t)
+    return {"read_s": read, "read_own_s": read_own, "write_s": write, "file_mb": len(own) / 1e6}
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--pipeline", required=True)
-    ap.add_argument("--bench-io", required=True)
+    ap.add_argument("--pipeline")
+    ap.add_argument("--bench-io")
+    ap.add_argument("--record", action="store_true", help="build both binaries (dev profile, opt-level 3) and keep the JSON under docs/bench/")
     ap.add_argument("--count", type=int, default=567)
     ap.add_argument("--noise", type=float, default=None, metavar="DENSITY")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--python", default=sys.executable)
     args = ap.parse_args()
-    out = {"load_before": os.getloadavg(), "count": args.count, "volumes": f"noise {args.noise}" if args.noise else "csg_prior 32³"}
+    build_cmd = None
+    if args.record:
+        build_cmd = ["cargo", "build", "--workspace", "--features", "test-stages", "--bin", "pipeline", "--example", "bench_io"]
+        subprocess.run(build_cmd, cwd=HERE.parent, env={**os.environ, "CARGO_PROFILE_DEV_OPT_LEVEL": "3"}, check=True)
+        args.pipeline = str(HERE.parent / "target" / "debug" / "pipeline")
+        args.bench_io = str(HERE.parent / "target" / "debug" / "examples" / "bench_io")
+    elif not (args.pipeline and args.bench_io):
+        ap.error("give --pipeline and --bench-io, or --record")
+    started = datetime.datetime.now(datetime.timezone.utc)
+    out = {"bench": "handoff", "load_before": os.getloadavg(), "count": args.count, "volumes": f"noise {args.noise}" if args.noise else "csg_prior 32³"}
     with tempfile.TemporaryDirectory() as d:
         d = pathlib.Path(d)
         vox = d / "voxels.parquet"
@@ -149,7 +169,7 @@ def main():
                 "file_mb_pyarrow_zstd": py["file_mb"],
                 "row_groups_ours": ourio["row_groups"],
                 "write_mb_s": {"ours": ourio["write"]["mb_per_s"], "pyarrow": mb / py["write_s"]},
-                "read_mb_s": {"ours": ourio["read"]["mb_per_s"], "ours_into_structs": ourio["read_structs"]["mb_per_s"], "pyarrow": mb / py["read_s"]},
+                "read_mb_s": {"ours": ourio["read"]["mb_per_s"], "ours_into_structs": ourio["read_structs"]["mb_per_s"], "pyarrow": mb / py["read_s"], "pyarrow_own_file": mb / py["read_own_s"]},
             }
             io_out[name]["write_ratio"] = io_out[name]["write_mb_s"]["ours"] / io_out[name]["write_mb_s"]["pyarrow"]
             io_out[name]["read_ratio"] = io_out[name]["read_mb_s"]["ours"] / io_out[name]["read_mb_s"]["pyarrow"]
@@ -162,6 +182,17 @@ def main():
     out["load_after"] = os.getloadavg()
     out["versions"] = {"pyarrow": pa.__version__, "numpy": np.__version__}
     print(json.dumps(out, indent=1))
+    if args.record:
+        sys.path.insert(0, str(HERE))
+        import bench_record
+
+        path = bench_record.write_record(
+            example="bench_handoff", run_args=[f"--count {args.count}"] + ([f"--noise {args.noise}"] if args.noise else []),
+            build_cmd=build_cmd, opt3=True, release=False, features=[], threads=None, note=None,
+            load=(" ".join(f"{x:.2f}" for x in out["load_before"]), " ".join(f"{x:.2f}" for x in out["load_after"])),
+            started=started, output=out,
+        )
+        print(path.relative_to(HERE.parent), file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -93,6 +93,53 @@ def last_json_object(stdout):
     return None
 
 
+def write_record(example, run_args, build_cmd, opt3, release, features, threads, note, load, started, output):
+    """Writes docs/bench/EXAMPLE.BUILD.CPU.json: `output` (the bench's JSON) and the record of
+    the run (build, CPU, threads, commit, date, load before and after); returns its path.
+    Shared with benches that are scripts (tools/bench_handoff.py --record)."""
+    opt_env = "3" if opt3 else None
+    load_before, load_after = load
+    cpu = lscpu()
+    profile = "release" if release else "dev"
+    opt_level = (
+        "release" if release else f"workspace {opt_env or 1}, dependencies 3"
+    )
+    features = sorted(features)
+    build_name = "-".join([profile + ("-opt3" if opt3 else ""), *features])
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    record = {
+        "example": example,
+        "args": run_args,
+        "build": {
+            "profile": profile,
+            "opt_level": opt_level,
+            "features": features,
+            "command": " ".join(
+                (["CARGO_PROFILE_DEV_OPT_LEVEL=3"] if opt3 else [])
+                + [a for a in build_cmd if not a.startswith("--message-format") and a != "json-render-diagnostics"]
+            ),
+            "name": build_name,
+        },
+        "cpu": cpu,
+        "threads": threads or cpu["cores"],
+        "commit": commit + ("+local changes" if dirty else ""),
+        "date": started.strftime("%Y-%m-%d"),
+        "loadavg_before": load_before,
+        "loadavg_after": load_after,
+    }
+    if note:
+        record["note"] = note
+    OUT.mkdir(parents=True, exist_ok=True)
+    path = OUT / f"{example}.{build_name}.{slug(cpu['model'])}.json"
+    path.write_text(json.dumps({"record": record, "output": output}, indent=1, sort_keys=True) + "\n")
+    return path
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     prof = p.add_mutually_exclusive_group()
@@ -105,7 +152,7 @@ def main():
     p.add_argument("args", nargs=argparse.REMAINDER)
     args = p.parse_args()
 
-    exe, build_cmd, opt_env = build(args)
+    exe, build_cmd, _ = build(args)
     env = dict(os.environ)
     if args.threads:
         env["RAYON_NUM_THREADS"] = str(args.threads)
@@ -119,44 +166,19 @@ def main():
     if not isinstance(output, dict):
         sys.exit(f"bench_record: {args.example} printed no JSON object; nothing recorded")
 
-    cpu = lscpu()
-    profile = "release" if args.release else "dev"
-    opt_level = (
-        "release" if args.release else f"workspace {opt_env or 1}, dependencies 3"
+    path = write_record(
+        example=args.example,
+        run_args=args.args,
+        build_cmd=build_cmd,
+        opt3=args.opt3,
+        release=args.release,
+        features=args.features,
+        threads=args.threads,
+        note=args.note,
+        load=(load_before, load_after),
+        started=started,
+        output=output,
     )
-    features = sorted(args.features)
-    build_name = "-".join([profile + ("-opt3" if args.opt3 else ""), *features])
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
-    dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
-    record = {
-        "example": args.example,
-        "args": args.args,
-        "build": {
-            "profile": profile,
-            "opt_level": opt_level,
-            "features": features,
-            "command": " ".join(
-                (["CARGO_PROFILE_DEV_OPT_LEVEL=3"] if args.opt3 else [])
-                + [a for a in build_cmd if not a.startswith("--message-format") and a != "json-render-diagnostics"]
-            ),
-            "name": build_name,
-        },
-        "cpu": cpu,
-        "threads": args.threads or cpu["cores"],
-        "commit": commit + ("+local changes" if dirty else ""),
-        "date": started.strftime("%Y-%m-%d"),
-        "loadavg_before": load_before,
-        "loadavg_after": load_after,
-    }
-    if args.note:
-        record["note"] = args.note
-    OUT.mkdir(parents=True, exist_ok=True)
-    path = OUT / f"{args.example}.{build_name}.{slug(cpu['model'])}.json"
-    path.write_text(json.dumps({"record": record, "output": output}, indent=1, sort_keys=True) + "\n")
     print(path.relative_to(ROOT))
 
 

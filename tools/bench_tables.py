@@ -47,7 +47,33 @@ def generic_row(o):
     return o.get("bench", "?"), ", ".join(nums[:6]), "", ""
 
 
-ROWS = {"hash": hash_row, "csg_prior": csg_row}
+def handoff_rows(o):
+    """tools/bench_handoff.py: the end-to-end hand-off, remesh's memory, then I/O per table."""
+    us, peer = o["ours"], o["peer"]
+    rows = [(
+        f"remesh + components, {o['count']} {o['volumes']} volumes, end to end through two `pipeline exec` runs (files between them)",
+        f"{g(us['total_wall_s'])} s wall, {g(us['total_cpu_s'])} CPU-s",
+        f"scikit-image + trimesh + pyarrow {o['versions']['pyarrow']} (zstd): {g(peer['wall_s'])} s, {g(peer['cpu_s'])} CPU-s",
+        f"{g(o['speedup_wall'], 3)}× wall, {g(o['speedup_cpu'], 3)}× CPU",
+    )]
+    m = o["remesh_memory"]
+    big = [k for k in m if k.isdigit() and k != str(o["count"])][0]
+    rows.append((
+        f"peak RSS of `exec remesh`, {o['count']} → {big} volumes",
+        f"{g(m[str(o['count'])])} → {g(m[big])} MB", "", f"{g(m['ratio'], 3)}× for 10× the objects",
+    ))
+    for name, t in o["io"].items():
+        w, r = t["write_mb_s"], t["read_mb_s"]
+        rows.append((
+            f"write / read, {name} table ({t['rows']} rows, {g(t['arrow_mb'])} MB in Arrow; files: ours {g(t['file_mb_ours'])} MB, pyarrow's {g(t['file_mb_pyarrow_zstd'])} MB)",
+            f"{g(w['ours'])} / {g(r['ours'])} MB/s (into structs {g(r['ours_into_structs'])})",
+            f"pyarrow: {g(w['pyarrow'])} / {g(r['pyarrow'])} MB/s (its own file {g(r['pyarrow_own_file'])})",
+            f"write {g(t['write_ratio'], 2)}×, read {g(t['read_ratio'], 2)}× (own files {g(r['ours'] / r['pyarrow_own_file'], 2)}×)",
+        ))
+    return rows
+
+
+ROWS = {"hash": hash_row, "csg_prior": csg_row, "handoff": handoff_rows}
 
 
 def load():
@@ -76,12 +102,13 @@ def render(records):
         parts.append("| what | ours | peer | ratio | bench | load (before → after) | record |")
         parts.append("|---|---|---|---|---|---|---|")
         for path, rec, out in rows:
-            what, ours, peer, ratio = ROWS.get(out.get("bench"), generic_row)(out)
+            found = ROWS.get(out.get("bench"), generic_row)(out)
             cmd = " ".join([rec["example"], *rec["args"]])
             env = f"RAYON_NUM_THREADS={rec['threads']} " if rec.get("threads") else ""
             load = f"{rec['loadavg_before']} → {rec['loadavg_after']}"
             link = f"[{rec['date']}, {rec['commit']}](docs/bench/{path.name})"
-            parts.append(f"| {what} | {ours} | {peer} | {ratio} | `{env}{cmd}` | {load} | {link} |")
+            for what, ours, peer, ratio in found if isinstance(found, list) else [found]:
+                parts.append(f"| {what} | {ours} | {peer} | {ratio} | `{env}{cmd}` | {load} | {link} |")
         parts.append("")
     return "\n".join(parts).rstrip() + "\n"
 
