@@ -23,6 +23,8 @@ BEGIN, END = "<!-- bench-tables:begin -->", "<!-- bench-tables:end -->"
 
 def g(x, digits=3):
     """A number to `digits` significant figures."""
+    if isinstance(x, (int, float)) and abs(x) >= 10**digits:
+        return f"{x:.0f}"
     return f"{x:.{digits}g}" if isinstance(x, (int, float)) else str(x)
 
 
