@@ -91,19 +91,12 @@ fn build(meshes: &[(u32, Mesh)], names: Option<&[String]>) -> RecordBatch {
     let vertices = list_column(
         DataType::Float32,
         meshes.iter().map(|(_, m)| m.vertices.len()),
-        Arc::new(Float32Array::from(
-            meshes
-                .iter()
-                .flat_map(|(_, m)| m.vertices.iter().flatten().copied())
-                .collect::<Vec<_>>(),
-        )),
+        Arc::new(Float32Array::from(flat(meshes, |m| m.vertices.as_flattened()))),
     );
     let faces = list_column(
         DataType::UInt32,
         meshes.iter().map(|(_, m)| m.faces.len()),
-        Arc::new(UInt32Array::from(
-            meshes.iter().flat_map(|(_, m)| m.faces.iter().flatten().copied()).collect::<Vec<_>>(),
-        )),
+        Arc::new(UInt32Array::from(flat(meshes, |m| m.faces.as_flattened()))),
     );
     let mut columns: Vec<ArrayRef> = vec![Arc::new(ids), vertices, faces];
     if let Some(names) = names {
@@ -111,6 +104,15 @@ fn build(meshes: &[(u32, Mesh)], names: Option<&[String]>) -> RecordBatch {
     }
     RecordBatch::try_new(schema(names.is_some()), columns)
         .expect("consistent columns: this is a bug in pipeline")
+}
+
+/// The values of every mesh's `part`, one after the other.
+fn flat<T: Copy>(meshes: &[(u32, Mesh)], part: impl Fn(&Mesh) -> &[T]) -> Vec<T> {
+    let mut out = Vec::with_capacity(meshes.iter().map(|(_, m)| part(m).len()).sum());
+    for (_, mesh) in meshes {
+        out.extend_from_slice(part(mesh));
+    }
+    out
 }
 
 fn list_column(item: DataType, lengths: impl Iterator<Item = usize>, flat: ArrayRef) -> ArrayRef {
@@ -157,10 +159,8 @@ fn read(batch: &RecordBatch, finite: bool) -> Result<Vec<(u32, Mesh)>, MeshesErr
         let fail = |message: String| MeshesError::Row { row, id, message };
         let v = vertices.row(row).map_err(|m| fail(format!("vertices: {m}")))?;
         let f = faces.row(row).map_err(|m| fail(format!("faces: {m}")))?;
-        let mesh = Mesh {
-            vertices: v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            faces: f.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-        };
+        let mesh =
+            Mesh { vertices: v.as_chunks::<3>().0.to_vec(), faces: f.as_chunks::<3>().0.to_vec() };
         let non_finite = |p: &[f32; 3]| p.iter().any(|c| !c.is_finite());
         if let Some(i) = mesh.vertices.iter().position(non_finite).filter(|_| finite) {
             return Err(fail(format!("vertex {i} is not finite: {:?}", mesh.vertices[i])));

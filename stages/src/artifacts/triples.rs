@@ -52,7 +52,8 @@ impl<'a, T: ArrowPrimitiveType> Triples<'a, T> {
         let (start, end) = (offsets[row] as usize, offsets[row + 1] as usize);
         let (lo, hi) = match self.inner {
             Inner::Fixed(inner) => {
-                if let Some(i) = (start..end).find(|&i| inner.is_null(i)) {
+                let nulls = inner.null_count() > 0;
+                if let Some(i) = (start..end).filter(|_| nulls).find(|&i| inner.is_null(i)) {
                     return Err(format!("null element {}", i - start));
                 }
                 // A fixed-size list's values are sliced with it: element i starts at value 3·i.
@@ -72,7 +73,8 @@ impl<'a, T: ArrowPrimitiveType> Triples<'a, T> {
                 (inner_offsets[start] as usize, inner_offsets[end] as usize)
             }
         };
-        if let Some(i) = (lo..hi).find(|&i| self.flat.is_null(i)) {
+        let nulls = self.flat.null_count() > 0;
+        if let Some(i) = (lo..hi).filter(|_| nulls).find(|&i| self.flat.is_null(i)) {
             return Err(format!("null coordinate in element {}", (i - lo) / 3));
         }
         Ok(&self.flat.values()[lo..hi])
