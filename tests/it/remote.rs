@@ -9,35 +9,12 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use crate::services::{s3, slurm, S3};
-use crate::support::{command, Project, Run};
+use crate::support::{command, fan_pipeline, Project, Run, FAN_FILES};
 
-/// A constant, a fan-out of three `add`s gathered into a sum, and a text file.
-const FAN: &str = "\
-name: fan
-seed: 5
-stages:
-  c:
-    kind: constant
-    with: { value: 2, rows: 3 }
-  d:
-    kind: add
-    matrix: { offset: [1, 2, 3] }
-    inputs: { a: c.value }
-    with: { offset: \"${matrix.offset}\" }
-  total:
-    kind: sum
-    inputs: { all: \"d.sum[*]\" }
-  t:
-    kind: text
-    inputs: { input: total.total }
-    with: { text: done }
-outputs:
-  d.sum[*]: out/all.parquet
-  total.total: out/total.parquet
-  t.file: out/done.txt
-";
-
-const FILES: [&str; 3] = ["out/all.parquet", "out/total.parquet", "out/done.txt"];
+/// The fan-out of three `add`s (see `support::fan_pipeline`).
+fn fan() -> String {
+    fan_pipeline(&[1, 2, 3])
+}
 
 fn with_remote(server: &S3, p: &Project, args: &[&str], url: &str) -> Command {
     let mut c = command(p.path());
@@ -83,15 +60,15 @@ fn a_pipeline_under_a_remote_matches_a_local_run_and_a_fresh_cache_pulls() {
     let server = s3();
     let url = server.bucket("same");
     let local = Project::new();
-    local.file("p.yaml", FAN);
+    local.file("p.yaml", &fan());
     let here = local.run(&["run", "p.yaml", "--json"]).ok();
 
     let a = Project::new();
-    a.file("p.yaml", FAN);
+    a.file("p.yaml", &fan());
     let there = remote_run(server, &a, &["run", "p.yaml", "--json"], &url).ok();
     assert_eq!(here.keys(), there.keys());
     assert_eq!(here.outputs(), there.outputs());
-    same_files(&local, &a, &FILES);
+    same_files(&local, &a, &FAN_FILES);
     let stages = there.statuses().len();
     assert_eq!(there.with_status("ran").len(), stages);
     // Every entry and every object it names is in the bucket.
@@ -107,12 +84,12 @@ fn a_pipeline_under_a_remote_matches_a_local_run_and_a_fresh_cache_pulls() {
 
     // Another machine (a fresh cache) gets every result from the remote: nothing runs.
     let b = Project::new();
-    b.file("p.yaml", FAN);
+    b.file("p.yaml", &fan());
     assert_bucket_sound(server, bucket);
     let pulled = remote_run(server, &b, &["run", "p.yaml", "--json"], &url).ok();
     assert_eq!(pulled.with_status("cached").len(), stages, "{}", pulled.stdout);
     assert_eq!(pulled.keys(), here.keys());
-    same_files(&local, &b, &FILES);
+    same_files(&local, &b, &FAN_FILES);
     // What was fetched is kept here, verified.
     let verify = b.run(&["verify"]).ok();
     assert!(verify.stdout.contains("clean"), "{}", verify.stdout);
@@ -125,7 +102,7 @@ fn a_no_op_run_with_everything_local_asks_nothing_of_the_remote() {
     let server = s3();
     let url = server.bucket("noop");
     let p = Project::new();
-    p.file("p.yaml", FAN);
+    p.file("p.yaml", &fan());
     remote_run(server, &p, &["run", "p.yaml", "--json"], &url).ok();
     // The same remote behind an endpoint where nothing listens: any request would fail the
     // run (after the client's retries), so a clean exit means none was sent.
@@ -149,11 +126,11 @@ fn push_pull_and_gc_remote() {
     let bucket = bucket_of(&url);
     // Computed here without a remote, then pushed.
     let a = Project::new();
-    a.file("p.yaml", FAN);
+    a.file("p.yaml", &fan());
     let first = a.run(&["run", "p.yaml", "--json"]).ok();
     let stages = first.statuses().len();
     // What this variant wrote (the second variant's run below writes the same paths).
-    let first_files: Vec<Vec<u8>> = FILES.iter().map(|f| read(&a, f)).collect();
+    let first_files: Vec<Vec<u8>> = FAN_FILES.iter().map(|f| read(&a, f)).collect();
     let push = remote_run(server, &a, &["push", "p.yaml"], &url).ok();
     assert!(push.stdout.contains(&format!("pushed {stages} entries")), "{}", push.stdout);
     let again = remote_run(server, &a, &["push", "p.yaml"], &url).ok();
@@ -170,13 +147,13 @@ fn push_pull_and_gc_remote() {
 
     // A fresh cache pulls the first variant, then runs it without the remote: all cached.
     let b = Project::new();
-    b.file("p.yaml", FAN);
+    b.file("p.yaml", &fan());
     let pull = remote_run(server, &b, &["pull", "p.yaml"], &url).ok();
     assert!(pull.stdout.contains(&format!("pulled {stages} entries")), "{}", pull.stdout);
     let cached = b.run(&["run", "p.yaml", "--json"]).ok();
     assert_eq!(cached.with_status("cached").len(), stages);
     assert_eq!(cached.outputs(), first.outputs());
-    for (f, bytes) in FILES.iter().zip(&first_files) {
+    for (f, bytes) in FAN_FILES.iter().zip(&first_files) {
         assert_eq!(&read(&b, f), bytes, "{f} differs from the first variant's");
     }
 
@@ -203,7 +180,7 @@ fn push_pull_and_gc_remote() {
         .collect();
     assert_eq!(objects, named, "exactly the objects the kept entries name");
     let c = Project::new();
-    c.file("p.yaml", FAN);
+    c.file("p.yaml", &fan());
     let fresh = remote_run(server, &c, &["run", "p.yaml", "--json"], &url).ok();
     assert_eq!(fresh.with_status("cached").len(), stages);
     assert_bucket_sound(server, bucket);
@@ -215,7 +192,7 @@ fn a_flipped_byte_in_a_remote_object_is_detected_and_never_used() {
     let url = server.bucket("flip");
     let bucket = bucket_of(&url);
     let a = Project::new();
-    a.file("p.yaml", FAN);
+    a.file("p.yaml", &fan());
     let first = remote_run(server, &a, &["run", "p.yaml", "--json"], &url).ok();
     let total = digest(&first, "total", "total");
     let key = format!("cache/objects/{total}");
@@ -228,11 +205,11 @@ fn a_flipped_byte_in_a_remote_object_is_detected_and_never_used() {
     // A fresh cache: the corrupt object is refused, `total` (whose result it is) is computed
     // again, the right bytes go back up, and the outputs are those of the first run.
     let b = Project::new();
-    b.file("p.yaml", FAN);
+    b.file("p.yaml", &fan());
     let second = remote_run(server, &b, &["run", "p.yaml", "--json"], &url).ok();
     assert_eq!(second.with_status("ran"), vec!["total".to_string()], "{}", second.stdout);
     assert_eq!(second.keys(), first.keys());
-    same_files(&a, &b, &FILES);
+    same_files(&a, &b, &FAN_FILES);
     assert_eq!(server.get(bucket, &key), good, "the remote object is right again");
     assert_bucket_sound(server, bucket);
     assert!(b.run(&["verify"]).ok().stdout.contains("clean"));
@@ -379,20 +356,20 @@ fn a_pipeline_on_slurm_with_a_remote_matches_a_local_run() {
     let server = s3();
     let url = server.bucket("slurm");
     let local = Project::new();
-    local.file("p.yaml", FAN);
+    local.file("p.yaml", &fan());
     let here = local.run(&["run", "p.yaml", "--json"]).ok();
     let cluster = Project::new();
-    cluster.file("p.yaml", FAN);
+    cluster.file("p.yaml", &fan());
     let mut c =
         with_remote(server, &cluster, &["run", "p.yaml", "--json", "--executor", "slurm"], &url);
     c.env("SLURM_CONF", &slurm().conf);
     let there = output(c).ok();
     assert_eq!(here.keys(), there.keys());
-    same_files(&local, &cluster, &FILES);
+    same_files(&local, &cluster, &FAN_FILES);
     // The workers' results are in the remote: a fresh cache runs nothing.
     let fresh = Project::new();
-    fresh.file("p.yaml", FAN);
+    fresh.file("p.yaml", &fan());
     let pulled = remote_run(server, &fresh, &["run", "p.yaml", "--json"], &url).ok();
     assert_eq!(pulled.with_status("cached").len(), pulled.statuses().len());
-    same_files(&local, &fresh, &FILES);
+    same_files(&local, &fresh, &FAN_FILES);
 }

@@ -9,33 +9,12 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 use crate::services::slurm;
-use crate::support::{command, Project, Run};
+use crate::support::{command, fan_pipeline, Project, Run, FAN_FILES};
 
-/// A constant, a fan-out of four `add`s, their sum gathered, and a text file.
-const FAN: &str = "\
-name: fan
-seed: 5
-stages:
-  c:
-    kind: constant
-    with: { value: 2, rows: 3 }
-  d:
-    kind: add
-    matrix: { offset: [1, 2, 3, 4] }
-    inputs: { a: c.value }
-    with: { offset: \"${matrix.offset}\" }
-  total:
-    kind: sum
-    inputs: { all: \"d.sum[*]\" }
-  t:
-    kind: text
-    inputs: { input: total.total }
-    with: { text: done }
-outputs:
-  d.sum[*]: out/all.parquet
-  total.total: out/total.parquet
-  t.file: out/done.txt
-";
+/// The fan-out of four `add`s (see `support::fan_pipeline`).
+fn fan() -> String {
+    fan_pipeline(&[1, 2, 3, 4])
+}
 
 fn on_slurm(p: &Project, args: &[&str]) -> Command {
     let mut c = command(p.path());
@@ -80,14 +59,14 @@ fn read(p: &Project, path: &str) -> Vec<u8> {
 #[test]
 fn a_pipeline_on_slurm_matches_a_local_run() {
     let local = Project::new();
-    local.file("p.yaml", FAN);
+    local.file("p.yaml", &fan());
     let here = local.run(&["run", "p.yaml", "--json"]).ok();
     let cluster = Project::new();
-    cluster.file("p.yaml", FAN);
+    cluster.file("p.yaml", &fan());
     let there = run_slurm(&cluster, &["run", "p.yaml", "--json"]).ok();
     assert_eq!(here.keys(), there.keys());
     assert_eq!(here.outputs(), there.outputs());
-    for f in ["out/all.parquet", "out/total.parquet", "out/done.txt"] {
+    for f in FAN_FILES {
         assert_eq!(read(&local, f), read(&cluster, f), "{f}");
     }
     // The four instances of `d`, ready together, went out as one array of four tasks.

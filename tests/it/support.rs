@@ -172,3 +172,39 @@ pub fn read_table(path: &Path) -> arrow::record_batch::RecordBatch {
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
         .0
 }
+
+/// A constant, a fan-out of one `add` per offset (a `matrix:` stage), their sums gathered into a
+/// total, and a text file: the pipeline of the Slurm and remote-cache tests.
+pub fn fan_pipeline(offsets: &[u32]) -> String {
+    let offsets: Vec<String> = offsets.iter().map(u32::to_string).collect();
+    format!(
+        "\
+name: fan
+seed: 5
+stages:
+  c:
+    kind: constant
+    with: {{ value: 2, rows: 3 }}
+  d:
+    kind: add
+    matrix: {{ offset: [{}] }}
+    inputs: {{ a: c.value }}
+    with: {{ offset: \"${{matrix.offset}}\" }}
+  total:
+    kind: sum
+    inputs: {{ all: \"d.sum[*]\" }}
+  t:
+    kind: text
+    inputs: {{ input: total.total }}
+    with: {{ text: done }}
+outputs:
+  d.sum[*]: out/all.parquet
+  total.total: out/total.parquet
+  t.file: out/done.txt
+",
+        offsets.join(", ")
+    )
+}
+
+/// The output files of [`fan_pipeline`].
+pub const FAN_FILES: [&str; 3] = ["out/all.parquet", "out/total.parquet", "out/done.txt"];

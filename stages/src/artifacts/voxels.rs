@@ -419,40 +419,28 @@ pub fn pack_bits(bits: &[bool], out: &mut [u8]) {
 
 /// Unpack the first `count` bits, least significant bit first.
 pub fn unpack_bits(bytes: &[u8], count: usize) -> Vec<bool> {
-    let mut out = vec![false; count.next_multiple_of(8)];
-    for (bits, &byte) in out.chunks_exact_mut(8).zip(&bytes[..count.div_ceil(8)]) {
-        bits.copy_from_slice(&BITS[usize::from(byte)]);
-    }
-    out.truncate(count);
-    out
+    unpack_as(bytes, count, false, true)
 }
 
 /// The first `count` bits of `bytes` (least significant first) as 0.0 and 1.0.
 pub fn unpack_bits_as_floats(bytes: &[u8], count: usize) -> Vec<f32> {
-    let mut out = vec![0.0; count.next_multiple_of(8)];
+    unpack_as(bytes, count, 0.0, 1.0)
+}
+
+/// The first `count` bits of `bytes`, least significant first, as `zero` and `one`: a byte at a
+/// time, eight cells per byte.
+fn unpack_as<T: Copy>(bytes: &[u8], count: usize, zero: T, one: T) -> Vec<T> {
+    let mut out = vec![zero; count.next_multiple_of(8)];
     for (cells, &byte) in out.chunks_exact_mut(8).zip(&bytes[..count.div_ceil(8)]) {
         for (bit, cell) in cells.iter_mut().enumerate() {
-            *cell = f32::from(byte >> bit & 1);
+            if byte >> bit & 1 == 1 {
+                *cell = one;
+            }
         }
     }
     out.truncate(count);
     out
 }
-
-/// The eight bits of every byte, least significant first.
-static BITS: [[bool; 8]; 256] = {
-    let mut table = [[false; 8]; 256];
-    let mut byte = 0;
-    while byte < 256 {
-        let mut bit = 0;
-        while bit < 8 {
-            table[byte][bit] = byte >> bit & 1 == 1;
-            bit += 1;
-        }
-        byte += 1;
-    }
-    table
-};
 
 #[cfg(test)]
 mod tests {
