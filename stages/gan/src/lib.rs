@@ -33,7 +33,6 @@
 //! [`Architecture::tensor_shapes`] lists the model tensors for any architecture.
 
 pub mod arch;
-pub mod batchnorm;
 pub mod checkpoint;
 pub mod data;
 pub mod mbd;
@@ -43,7 +42,7 @@ pub mod surrogate;
 pub mod trainer;
 
 use ::train::cpu;
-pub use ::train::{adam, loss, rng};
+pub use ::train::{adam, batchnorm, loss, rng};
 
 pub use arch::Architecture;
 pub use candle_core::Device;

@@ -3,80 +3,18 @@
 //! weights N(0, 0.02), batch-norm γ ~ N(1, 0.02), biases and β zero; minibatch
 //! discrimination θ ~ N(0, 0.05) (the reference implementation's), log-scale 0, bias −1.
 
-use candle_core::{DType, Device, Result, Tensor, Var};
+use candle_core::{Device, Result, Tensor, Var};
 use conv3d::{conv3d, conv_transpose3d, Conv3dParams, ConvTranspose3dParams};
 
 use crate::arch::Architecture;
-use crate::batchnorm::{Activation, BatchNorm};
 use crate::mbd::MinibatchDiscrimination;
+pub use train::batchnorm::Mode;
+use train::batchnorm::{bn_forward, buffers, set_buffer, Activation, BatchNorm, BatchNormInit};
 use train::Init;
 
 pub(crate) const DOWN: Conv3dParams = Conv3dParams { stride: 2, padding: 1 };
 const UP: ConvTranspose3dParams =
     ConvTranspose3dParams { stride: 2, padding: 1, output_padding: 0 };
-
-/// Train mode (batch statistics, running statistics updated) or evaluation mode.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Mode {
-    Train,
-    Eval,
-}
-
-/// The seeded variable builder of `train`, with the batch-norm layer on top.
-trait BatchNormInit {
-    fn batch_norm(&mut self, prefix: &str, c: usize) -> Result<(String, BatchNorm)>;
-}
-
-impl BatchNormInit for Init<'_> {
-    fn batch_norm(&mut self, prefix: &str, c: usize) -> Result<(String, BatchNorm)> {
-        let gamma = self.normal(&format!("{prefix}.weight"), &[c], 1.0, 0.02)?;
-        let beta = self.constant(&format!("{prefix}.bias"), &[c], 0.0)?;
-        let bn = BatchNorm {
-            gamma,
-            beta,
-            running_mean: Tensor::zeros(c, DType::F32, self.device)?,
-            running_var: Tensor::ones(c, DType::F32, self.device)?,
-        };
-        Ok((prefix.to_string(), bn))
-    }
-}
-
-/// Running statistics by name (`<prefix>.running_mean`, `<prefix>.running_var`).
-fn buffers(bns: &[(String, BatchNorm)]) -> Vec<(String, Tensor)> {
-    let mut out = Vec::new();
-    for (p, bn) in bns {
-        out.push((format!("{p}.running_mean"), bn.running_mean.clone()));
-        out.push((format!("{p}.running_var"), bn.running_var.clone()));
-    }
-    out
-}
-
-fn set_buffer(bns: &mut [(String, BatchNorm)], name: &str, t: Tensor) -> bool {
-    for (p, bn) in bns.iter_mut() {
-        if let Some(stat) = name.strip_prefix(p.as_str()) {
-            match stat {
-                ".running_mean" => bn.running_mean = t,
-                ".running_var" => bn.running_var = t,
-                _ => return false,
-            }
-            return true;
-        }
-    }
-    false
-}
-
-fn bn_forward(
-    bn: &mut BatchNorm,
-    x: &Tensor,
-    act: Activation,
-    mode: Mode,
-    frozen: bool,
-) -> Result<Tensor> {
-    match mode {
-        Mode::Train => bn.forward_train(x, act, frozen),
-        Mode::Eval => bn.forward_eval(x, act),
-    }
-}
 
 /// z (N, z_dim) → densities (N, 1, r, r, r) in (0, 1).
 pub struct Generator {

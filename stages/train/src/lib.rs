@@ -14,6 +14,7 @@
 //! outputs an uninterrupted one gives.
 
 pub mod adam;
+pub mod batchnorm;
 pub mod checkpoint;
 pub mod cpu;
 pub mod driver;
@@ -22,6 +23,7 @@ pub mod loss;
 pub mod rng;
 
 pub use adam::{Adam, AdamConfig};
+pub use batchnorm::Mode;
 pub use init::Init;
 
 /// Errors of this crate.

@@ -12,10 +12,11 @@
 
 use std::sync::{Arc, Mutex};
 
-use candle_core::{CpuStorage, CustomOp3, Device, Layout, Result, Shape, Tensor, Var};
+use candle_core::{CpuStorage, CustomOp3, DType, Device, Layout, Result, Shape, Tensor, Var};
 use rayon::prelude::*;
 
 use crate::cpu;
+use crate::Init;
 
 /// The slope of LeakyReLU for negative inputs.
 pub const LEAKY_SLOPE: f32 = 0.2;
@@ -366,5 +367,69 @@ impl CustomOp3 for BnAct {
             Some(Tensor::from_vec(dgamma, c, dev)?),
             Some(Tensor::from_vec(dbeta, c, dev)?),
         ))
+    }
+}
+
+/// Train mode (batch statistics, running statistics updated) or evaluation mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    Train,
+    Eval,
+}
+
+/// The seeded variable builder with the batch-norm layer on top: γ ~ N(1, 0.02), β = 0,
+/// running mean 0 and variance 1, named `<prefix>.weight`, `.bias`, `.running_mean`, `.running_var`.
+pub trait BatchNormInit {
+    fn batch_norm(&mut self, prefix: &str, c: usize) -> Result<(String, BatchNorm)>;
+}
+
+impl BatchNormInit for Init<'_> {
+    fn batch_norm(&mut self, prefix: &str, c: usize) -> Result<(String, BatchNorm)> {
+        let gamma = self.normal(&format!("{prefix}.weight"), &[c], 1.0, 0.02)?;
+        let beta = self.constant(&format!("{prefix}.bias"), &[c], 0.0)?;
+        let bn = BatchNorm {
+            gamma,
+            beta,
+            running_mean: Tensor::zeros(c, DType::F32, self.device)?,
+            running_var: Tensor::ones(c, DType::F32, self.device)?,
+        };
+        Ok((prefix.to_string(), bn))
+    }
+}
+
+/// Running statistics of named layers by name (`<prefix>.running_mean`, `<prefix>.running_var`).
+pub fn buffers(bns: &[(String, BatchNorm)]) -> Vec<(String, Tensor)> {
+    let mut out = Vec::new();
+    for (p, bn) in bns {
+        out.push((format!("{p}.running_mean"), bn.running_mean.clone()));
+        out.push((format!("{p}.running_var"), bn.running_var.clone()));
+    }
+    out
+}
+
+pub fn set_buffer(bns: &mut [(String, BatchNorm)], name: &str, t: Tensor) -> bool {
+    for (p, bn) in bns.iter_mut() {
+        if let Some(stat) = name.strip_prefix(p.as_str()) {
+            match stat {
+                ".running_mean" => bn.running_mean = t,
+                ".running_var" => bn.running_var = t,
+                _ => return false,
+            }
+            return true;
+        }
+    }
+    false
+}
+
+pub fn bn_forward(
+    bn: &mut BatchNorm,
+    x: &Tensor,
+    act: Activation,
+    mode: Mode,
+    frozen: bool,
+) -> Result<Tensor> {
+    match mode {
+        Mode::Train => bn.forward_train(x, act, frozen),
+        Mode::Eval => bn.forward_eval(x, act),
     }
 }
