@@ -168,6 +168,21 @@ pub trait VideoGan {
     fn set_buffer(&mut self, name: &str, t: Tensor) -> bool;
 }
 
+/// The model of `arch`, initialized from `seed`.
+pub fn build(
+    arch: &Architecture,
+    seed: u64,
+    device: &candle_core::Device,
+) -> Result<Box<dyn VideoGan + Send>> {
+    arch.check().map_err(candle_core::Error::Msg)?;
+    Ok(match arch.model {
+        ModelKind::SingleDna => Box::new(single::SingleDna::new(arch, seed, device)?),
+        ModelKind::MultiCdna | ModelKind::MultiDna => {
+            Box::new(multi::Multi::new(arch, seed, device)?)
+        }
+    })
+}
+
 /// The (N, C) values `v` tiled to (N, C, h, w).
 pub fn tile2d(v: &Tensor, h: usize, w: usize) -> Result<Tensor> {
     let (n, c) = v.dims2()?;
