@@ -41,6 +41,8 @@ pub fn registry() -> Registry {
     r.register::<geometry::thin_objects::ThinObjects>();
     r.register::<geometry::voxelize::Voxelize>();
     r.register::<video::push_sim::PushSim>();
+    r.register::<video::predict_video::PredictVideo>();
+    r.register::<video::train_video_gan::TrainVideoGan>();
     r.register::<video::video_metrics::VideoMetrics>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);

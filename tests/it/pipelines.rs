@@ -30,7 +30,9 @@ fn every_shipped_pipeline_checks() {
             "quick-variants-components.yaml",
             "quick-variants.yaml",
             "quick.yaml",
-            "video-data.yaml"
+            "video-data.yaml",
+            "video-quick.yaml",
+            "video.yaml"
         ]
     );
     // The pipelines of recorded experiments that are not a shipped file with `--set`.
@@ -256,6 +258,69 @@ fn tiny_video_data_pipeline_runs_end_to_end_twice() {
         assert_eq!(columns, ["seq_id", "t", "split", "image", "state", "action", "objects"]);
         assert_eq!(t.schema_ref().metadata()["split"], split);
     }
+}
+
+/// The video system's quick pipeline, shrunk to seconds (3 training and 2 test sequences of 20
+/// frames, networks of width 1/16, two iterations at batch 2), twice: the first run makes every
+/// output, the second runs nothing. The metrics hold every model and the identity baseline at
+/// every step; the predicted states and the probes are there.
+#[test]
+fn tiny_video_quick_pipeline_runs_end_to_end_twice() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let p = Project::new();
+    let file = "video-quick.yaml";
+    p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
+    let mut sets: Vec<String> = Vec::new();
+    for (stage, n) in [("train", 3), ("test_seen", 2), ("test_novel", 2)] {
+        sets.extend([format!("{stage}.sequences={n}"), format!("{stage}.length=20")]);
+    }
+    for stage in ["single", "single_l2", "cdna", "cdna_l2", "dna"] {
+        for kv in ["iterations=2", "batch_size=2", "width=0.0625"] {
+            sets.push(format!("{stage}.{kv}"));
+        }
+    }
+    let mut args = vec!["run", file, "--json"];
+    for s in &sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    let first = p.run(&args);
+    assert_eq!(first.code, 0, "{}\n{}", first.stderr, first.stdout);
+    assert_eq!(first.with_status("ran").len(), first.statuses().len(), "{}", first.stdout);
+    let second = p.run(&args);
+    assert_eq!(second.code, 0, "{}", second.stderr);
+    assert!(second.with_status("ran").is_empty(), "second run: {}", second.stdout);
+    let metrics = |name: &str| read_table(&p.join(&format!("results/video-quick/{name}.parquet")));
+    let rows = |t: &arrow::record_batch::RecordBatch| -> Vec<(String, String, u16)> {
+        use arrow::array::AsArray;
+        let model = t.column_by_name("model").unwrap().as_string::<i32>();
+        let probe = t.column_by_name("probe").unwrap().as_string::<i32>();
+        let step = t.column_by_name("step").unwrap().as_primitive::<arrow::datatypes::UInt16Type>();
+        (0..t.num_rows())
+            .map(|i| (model.value(i).to_string(), probe.value(i).to_string(), step.value(i)))
+            .collect()
+    };
+    let single = rows(&metrics("metrics_single"));
+    for step in 1..=6u16 {
+        for (model, probe) in [
+            ("identity", "true"),
+            ("single_dna", "true"),
+            ("single_dna", "reversed"),
+            ("single_dna", "double"),
+            ("single_dna_l2", "true"),
+        ] {
+            assert!(
+                single.contains(&(model.into(), probe.into(), step)),
+                "{model} {probe} {step}: {single:?}"
+            );
+        }
+    }
+    let multi = rows(&metrics("metrics_multi"));
+    for model in ["identity", "multi_cdna", "multi_cdna_l2", "multi_dna"] {
+        let steps: Vec<u16> = multi.iter().filter(|r| r.0 == model).map(|r| r.2).collect();
+        assert_eq!(steps, [1, 2, 3, 4], "{model}: {multi:?}");
+    }
+    let states = read_table(&p.join("results/video-quick/states_single.parquet"));
+    assert_eq!(states.num_rows(), 2 * 6 * 3, "2 sequences, 6 steps, 3 probes");
 }
 
 /// Issue #13's byte-identity: the shipped plain branch (`pg_finetune` with `weights: constant`),

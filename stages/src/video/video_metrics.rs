@@ -79,65 +79,56 @@ impl StageKind for VideoMetrics {
     const VERSION: u32 = 1;
     const DOC: &'static str = "PSNR and SSIM per predicted step against the true frames (scikit-image's definitions), with the identity baseline, means per model, probe, split and step";
     const INPUTS: &'static [Port] = &[
-        Port::new("predictions", PREDICTIONS, "predicted frames (predict_video)"),
         Port::new("frames", FRAMES, "the true frames (push_sim)"),
+        Port::variadic(
+            "predictions",
+            PREDICTIONS,
+            "predicted frames (predict_video), any number under names of your choosing, each model in one of them",
+        ),
     ];
     const OUTPUTS: &'static [Port] =
         &[Port::new("metrics", METRICS, "model, probe, split, step, psnr, ssim, n")];
 
     fn run(_: &VideoMetricsParams, ctx: &Context) -> Result<Outputs, StageError> {
-        let pred_table = ctx.table("predictions")?;
         let frames_table = ctx.table("frames")?;
-        let preds = PredictionsView::new(pred_table)
-            .map_err(|e| StageError::bad_input("predictions", e.to_string()))?;
         let frames = FramesView::new(frames_table)
             .map_err(|e| StageError::bad_input("frames", e.to_string()))?;
-        if preds.resolution != frames.resolution {
-            return Err(StageError::bad_input(
-                "predictions",
-                format!(
-                    "images are {0}x{0} but the frames are {1}x{1}",
-                    preds.resolution, frames.resolution
-                ),
-            ));
-        }
         if frames.resolution < video::metrics::WINDOW {
             return Err(StageError::bad_input(
                 "frames",
                 "images are smaller than the 11x11 SSIM window",
             ));
         }
-        let find = |row: usize, seq: u32, t: u16| {
-            frames.row(seq, t).ok_or_else(|| {
-                StageError::bad_input(
-                    "predictions",
-                    format!("row {row}: no frame (seq_id {seq}, t {t}) in `frames`"),
-                )
-            })
-        };
-        let mut pairs = Vec::with_capacity(preds.len() * 2);
+        let names: Vec<String> =
+            ctx.inputs().map(|(n, _)| n.to_string()).filter(|n| n != "frames").collect();
+        let mut tables = Vec::with_capacity(names.len());
+        for name in &names {
+            tables.push((name.as_str(), ctx.table(name)?));
+        }
+        let mut pairs = Vec::new();
         let mut identity = BTreeSet::new();
-        for row in 0..preds.len() {
-            let (seq, ctx_t, t, step) = (
-                preds.seq_id.value(row),
-                preds.context_t.value(row),
-                preds.t.value(row),
-                preds.step.value(row),
-            );
-            let truth = find(row, seq, t)?;
-            let context = find(row, seq, ctx_t)?;
-            let split = frames.split(truth).to_string();
-            pairs.push(Pair {
-                group: (
-                    preds.model.value(row).to_string(),
-                    preds.probe.value(row).to_string(),
-                    split.clone(),
-                    step,
-                ),
-                test: preds.image.value(row),
-                truth: frames.image(truth),
-            });
-            identity.insert((seq, ctx_t, t, step, truth, context, split));
+        let mut owner: BTreeMap<String, &str> = BTreeMap::new();
+        for (port, table) in tables {
+            let preds = PredictionsView::new(table)
+                .map_err(|e| StageError::bad_input(port, e.to_string()))?;
+            if preds.resolution != frames.resolution {
+                return Err(StageError::bad_input(
+                    port,
+                    format!(
+                        "images are {0}x{0} but the frames are {1}x{1}",
+                        preds.resolution, frames.resolution
+                    ),
+                ));
+            }
+            for model in preds.model.iter().flatten().collect::<BTreeSet<_>>() {
+                if let Some(other) = owner.insert(model.to_string(), port) {
+                    return Err(StageError::bad_input(
+                        port,
+                        format!("model `{model}` is also in input `{other}`: name the variants apart (predict_video's `name`)"),
+                    ));
+                }
+            }
+            collect_pairs(&preds, &frames, port, &mut pairs, &mut identity)?;
         }
         for (_, _, _, step, truth, context, split) in identity {
             pairs.push(Pair {
@@ -152,6 +143,51 @@ impl StageKind for VideoMetrics {
         let table = metrics::to_table(&means(&pairs, &scores));
         Ok(Outputs::from([("metrics".to_string(), Artifact::Table(table))]))
     }
+}
+
+/// The identity baseline's distinct comparisons: seq_id, context_t, t, step, truth row,
+/// context row, split.
+type Identity = BTreeSet<(u32, u16, u16, u16, usize, usize, String)>;
+
+/// The pairs of one predictions table (read from input `port`) and its identity comparisons.
+fn collect_pairs<'a>(
+    preds: &PredictionsView<'a>,
+    frames: &FramesView<'a>,
+    port: &str,
+    pairs: &mut Vec<Pair<'a>>,
+    identity: &mut Identity,
+) -> Result<(), StageError> {
+    let find = |row: usize, seq: u32, t: u16| {
+        frames.row(seq, t).ok_or_else(|| {
+            StageError::bad_input(
+                port,
+                format!("row {row}: no frame (seq_id {seq}, t {t}) in `frames`"),
+            )
+        })
+    };
+    for row in 0..preds.len() {
+        let (seq, ctx_t, t, step) = (
+            preds.seq_id.value(row),
+            preds.context_t.value(row),
+            preds.t.value(row),
+            preds.step.value(row),
+        );
+        let truth = find(row, seq, t)?;
+        let context = find(row, seq, ctx_t)?;
+        let split = frames.split(truth).to_string();
+        pairs.push(Pair {
+            group: (
+                preds.model.value(row).to_string(),
+                preds.probe.value(row).to_string(),
+                split.clone(),
+                step,
+            ),
+            test: preds.image.value(row),
+            truth: frames.image(truth),
+        });
+        identity.insert((seq, ctx_t, t, step, truth, context, split));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -174,13 +210,19 @@ mod tests {
         preds: arrow::record_batch::RecordBatch,
         frames: arrow::record_batch::RecordBatch,
     ) -> Result<arrow::record_batch::RecordBatch, StageError> {
+        run_many(vec![("predictions", preds)], frames)
+    }
+
+    fn run_many(
+        preds: Vec<(&str, arrow::record_batch::RecordBatch)>,
+        frames: arrow::record_batch::RecordBatch,
+    ) -> Result<arrow::record_batch::RecordBatch, StageError> {
         let registry = crate::registry();
         let stage = registry.get("video_metrics").unwrap();
         let resolved = stage.resolve(&serde_json::json!({})).unwrap();
-        let inputs = [
-            ("predictions".to_string(), Artifact::Table(preds)),
-            ("frames".to_string(), Artifact::Table(frames)),
-        ];
+        let mut inputs: Vec<(String, Artifact)> =
+            preds.into_iter().map(|(n, t)| (n.to_string(), Artifact::Table(t))).collect();
+        inputs.push(("frames".to_string(), Artifact::Table(frames)));
         let out = stage.run(&resolved, &Context::for_test(inputs, 0))?;
         match &out["metrics"] {
             Artifact::Table(t) => Ok(t.clone()),
@@ -245,6 +287,33 @@ mod tests {
         let splits: Vec<&str> =
             table.column(2).as_string::<i32>().iter().map(|v| v.unwrap()).collect();
         assert!(splits.iter().all(|&s| s == "test_seen"));
+    }
+
+    #[test]
+    fn models_in_separate_inputs_share_one_identity_and_may_not_repeat() {
+        let ft = frames_table();
+        let view = FramesView::new(&ft).unwrap();
+        let table = |model: &str| {
+            let rows: Vec<Prediction> = (0..2u32)
+                .map(|seq| Prediction {
+                    model: model.into(),
+                    probe: "true".into(),
+                    seq_id: seq,
+                    context_t: 1,
+                    t: 3,
+                    step: 1,
+                    image: view.image(view.row(seq, 3).unwrap()).to_vec(),
+                })
+                .collect();
+            predictions::to_table(64, &rows)
+        };
+        let both = run_many(vec![("a", table("one")), ("b", table("two"))], ft.clone()).unwrap();
+        let models: Vec<&str> =
+            both.column(0).as_string::<i32>().iter().map(|v| v.unwrap()).collect();
+        assert_eq!(models, ["identity", "one", "two"]);
+        assert_eq!(both.column(6).as_primitive::<UInt32Type>().value(0), 2);
+        let err = run_many(vec![("a", table("one")), ("b", table("one"))], ft).unwrap_err();
+        assert!(err.to_string().contains("model `one` is also in input `a`"), "{err}");
     }
 
     #[test]
