@@ -10,22 +10,22 @@
 //!
 //! Generator (`generator.…`, ReLU after every batch norm):
 //!
-//! | layer          | op                        | output        | after             |
-//! |----------------|---------------------------|---------------|-------------------|
-//! | input          | frame 0                   | 3 × 64 × 64   |                   |
-//! | `conv1`        | conv 5×5/2                | 32 × 32 × 32  | `bn1`, ReLU       |
-//! | `conv2`        | conv 5×5/2                | 64 × 16 × 16  | `bn2`, ReLU       |
-//! | `conv3`        | conv 5×5/2                | 128 × 8 × 8   | `bn3`, ReLU       |
-//! | `conv4`        | conv 5×5/2                | 256 × 4 × 4   | `bn4`, ReLU       |
-//! | concat         | state-action 0 tiled      | 266 × 4 × 4   |                   |
-//! | `deconv1`      | transposed conv 5×5/2     | 128 × 8 × 8   | `bn_deconv1`, ReLU |
-//! | `deconv2`      | transposed conv 5×5/2     | 128 × 16 × 16 | `bn_deconv2`, ReLU (branch point) |
-//! | `state1`       | conv 3×3/2 (branch)       | 64 × 8 × 8    | `bn_state1`, ReLU |
-//! | `state2`       | conv 3×3/2                | 32 × 4 × 4    | `bn_state2`, ReLU |
-//! | `state3`       | conv 4×4 valid, bias      | 5             | linear: the state |
-//! | `deconv3`      | transposed conv 5×5/2 (branch) | 128 × 32 × 32 | `bn_deconv3`, ReLU |
-//! | `deconv4`      | transposed conv 5×5/2, bias | k² × 64 × 64 | linear            |
-//! | DNA            | softmax over the k² taps, [`transform::dna`] of frame 0 | 3 × 64 × 64 | |
+//! | layer     | op                                   | output        | after                     |
+//! |-----------|--------------------------------------|---------------|---------------------------|
+//! | input     | frame 0                              | 3 × 64 × 64   |                           |
+//! | `conv1`   | conv 5×5/2                           | 32 × 32 × 32  | `bn1`, ReLU               |
+//! | `conv2`   | conv 5×5/2                           | 64 × 16 × 16  | `bn2`, ReLU               |
+//! | `conv3`   | conv 5×5/2                           | 128 × 8 × 8   | `bn3`, ReLU               |
+//! | `conv4`   | conv 5×5/2                           | 256 × 4 × 4   | `bn4`, ReLU               |
+//! | concat    | state-action 0 tiled                 | 266 × 4 × 4   |                           |
+//! | `deconv1` | transposed conv 5×5/2                | 128 × 8 × 8   | `bn_deconv1`, ReLU        |
+//! | `deconv2` | transposed conv 5×5/2                | 128 × 16 × 16 | `bn_deconv2`, ReLU: branch |
+//! | `state1`  | conv 3×3/2 of the branch             | 64 × 8 × 8    | `bn_state1`, ReLU         |
+//! | `state2`  | conv 3×3/2                           | 32 × 4 × 4    | `bn_state2`, ReLU         |
+//! | `state3`  | conv 4×4 valid, bias                 | 5             | linear: the next state    |
+//! | `deconv3` | transposed conv 5×5/2 of the branch  | 128 × 32 × 32 | `bn_deconv3`, ReLU        |
+//! | `deconv4` | transposed conv 5×5/2, bias          | k² × 64 × 64  | linear                    |
+//! | DNA       | softmax over the k² taps, [`transform::dna`] of frame 0 | 3 × 64 × 64 | the next frame |
 //!
 //! Discriminator (`discriminator.…`, LeakyReLU(0.2) after every hidden layer):
 //!
@@ -41,10 +41,10 @@
 //! | `out`   | conv 2×2 valid, bias   | 1: the logit  | linear           |
 //!
 //! The spec puts batch norm on every hidden layer; the discriminator's first layer has none
-//! (a bias instead), the DCGAN convention (Radford et al. 2016): normalizing the layer that
-//! reads the frames directly makes the discriminator's statistics those of the batch of
-//! images it is shown, real and generated apart. Layers followed by a batch norm have no bias
-//! (β takes its place).
+//! (a bias instead): the DCGAN convention (Radford et al. 2016, who found batch norm on the
+//! discriminator's input layer to make training oscillate and diverge). Layers followed by a
+//! batch norm have no bias (β takes its place). In evaluation mode batch norms use their
+//! running statistics, so a clip's prediction does not depend on the others in its batch.
 //!
 //! Initialization (seeded by variable name, [`train::Init`]): convolution weights N(0, 0.02),
 //! biases 0, batch norms γ ~ N(1, 0.02), β = 0.
