@@ -44,22 +44,22 @@ pub fn dna(frame: &Tensor, weights: &Tensor, k: usize) -> Result<Tensor> {
             (n, k * k, h, w)
         );
     }
-    let _ = c;
+    // The k² shifted frames stacked on a tap axis, (N, k², C, H, W), weighted by the taps'
+    // maps broadcast over the channels and summed over the taps: three ops whose backward
+    // passes are as cheap as their forward ones. (Narrowing the weights per tap instead makes
+    // the backward pass quadratic in k²: each narrow's gradient is a zero-padded copy of the
+    // whole weight tensor.)
     let padded = pad_same(frame, k, k)?;
-    let mut out: Option<Tensor> = None;
+    let mut shifted = Vec::with_capacity(k * k);
     for i in 0..k {
         let rows = padded.narrow(2, i, h)?;
         for j in 0..k {
-            let shifted = rows.narrow(3, j, w)?;
-            let tap = weights.narrow(1, i * k + j, 1)?;
-            let term = shifted.broadcast_mul(&tap)?;
-            out = Some(match out {
-                None => term,
-                Some(acc) => (acc + term)?,
-            });
+            shifted.push(rows.narrow(3, j, w)?);
         }
     }
-    out.ok_or_else(|| candle_core::Error::Msg("dna: k must be positive".into()))
+    let stack = Tensor::stack(&shifted, 1)?;
+    let taps = weights.reshape((n, k * k, 1, h, w))?;
+    stack.broadcast_mul(&taps)?.sum(1)?.reshape((n, c, h, w))
 }
 
 /// Convolutional DNA: `frame` (N, C, H, W) and `kernels` (N, K, kh, kw), one set of K kernels
