@@ -75,7 +75,39 @@ def handoff_rows(o):
     return rows
 
 
-ROWS = {"hash": hash_row, "csg_prior": csg_row, "handoff": handoff_rows}
+def ssim_row(o):
+    """stages/video/examples/bench_ssim.rs: SSIM + PSNR of frame pairs against scikit-image."""
+    us, sk = o["ours"], o["scikit_image"]
+    return (
+        f"SSIM + PSNR, {o['pairs']} pairs of {o['image']} frames (largest difference {g(max(o['max_abs_diff_ssim'], o['max_abs_diff_psnr']), 2)})",
+        f"{g(us['threads_1']['cpu_s'])} CPU-s on 1 thread ({g(us['threads_2']['wall_s'])} s wall on 2)",
+        f"scikit-image: {g(sk['cpu_s'])} CPU-s",
+        f"{g(o['ratio_per_core'], 3)}× per core",
+    )
+
+
+def video_gan_rows(o):
+    """stages/video/examples/bench_video_gan.rs: one training iteration against PyTorch."""
+    rows = []
+    for r in o["results"]:
+        us, th = r["ours"], r["torch"]
+        rows.append((
+            f"one `{r['model']}` training iteration, width {r['width']}, batch {r['batch']}, {r['threads']} thread(s) (G {us['generator_params']:,} / D {us['discriminator_params']:,} parameters, equal in both)",
+            f"{g(us['median_s'])} s ({g(us['cpu_s_per_iteration'])} CPU-s)",
+            f"{th['impl']}: {g(th['median_s'])} s ({g(th['cpu_s_per_iteration'])} CPU-s)",
+            f"{g(r['ratio_ours_over_torch'], 3)}× its time",
+        ))
+    return rows
+
+
+ROWS = {"hash": hash_row, "csg_prior": csg_row, "handoff": handoff_rows, "ssim+psnr": ssim_row}
+
+
+def rows_for(out):
+    bench = out.get("bench", "")
+    if bench.startswith("one training iteration (VideoTrainer"):
+        return video_gan_rows(out)
+    return ROWS.get(bench, generic_row)(out)
 
 
 def load():
@@ -104,7 +136,7 @@ def render(records):
         parts.append("| what | ours | peer | ratio | bench | load (before → after) | record |")
         parts.append("|---|---|---|---|---|---|---|")
         for path, rec, out in rows:
-            found = ROWS.get(out.get("bench"), generic_row)(out)
+            found = rows_for(out)
             cmd = " ".join([rec["example"], *rec["args"]])
             env = f"RAYON_NUM_THREADS={rec['threads']} " if rec.get("threads") else ""
             load = f"{rec['loadavg_before']} → {rec['loadavg_after']}"
