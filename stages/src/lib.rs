@@ -41,6 +41,7 @@ pub fn registry() -> Registry {
     r.register::<geometry::thin_objects::ThinObjects>();
     r.register::<geometry::voxelize::Voxelize>();
     r.register::<video::push_sim::PushSim>();
+    r.register::<video::video_figures::VideoFigures>();
     r.register::<video::video_metrics::VideoMetrics>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);

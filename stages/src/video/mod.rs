@@ -6,4 +6,5 @@ pub mod frames;
 pub mod metrics;
 pub mod predictions;
 pub mod push_sim;
+pub mod video_figures;
 pub mod video_metrics;
