@@ -251,15 +251,13 @@ impl<'a> Index<'a> {
 
     /// The models with predictions of `probe`, in name order.
     fn models(&self, probe: &str) -> Vec<&'a str> {
-        let set: BTreeSet<&str> =
-            self.rows.keys().filter(|k| k.2 == probe).map(|k| k.1).collect();
+        let set: BTreeSet<&str> = self.rows.keys().filter(|k| k.2 == probe).map(|k| k.1).collect();
         set.into_iter().collect()
     }
 
     /// The probes of `model`, in [`PROBE_ORDER`] and then name order.
     fn probes(&self, model: &str) -> Vec<&'a str> {
-        let set: BTreeSet<&str> =
-            self.rows.keys().filter(|k| k.1 == model).map(|k| k.2).collect();
+        let set: BTreeSet<&str> = self.rows.keys().filter(|k| k.1 == model).map(|k| k.2).collect();
         let mut probes: Vec<&str> =
             PROBE_ORDER.iter().filter_map(|p| set.get(p).copied()).collect();
         probes.extend(set.iter().filter(|p| !PROBE_ORDER.contains(*p)));
@@ -290,7 +288,8 @@ impl<'a> Index<'a> {
         let chosen: Vec<u32> =
             present.iter().copied().filter(of_split).take(DEFAULT_SEQUENCES).collect();
         if chosen.is_empty() {
-            let which = params.split.as_ref().map(|s| format!(" of split `{s}`")).unwrap_or_default();
+            let which =
+                params.split.as_ref().map(|s| format!(" of split `{s}`")).unwrap_or_default();
             return Err(StageError::bad_input(
                 "predictions",
                 format!("no predictions of probe `true`{which}: no sequence to draw"),
@@ -428,8 +427,7 @@ fn probes_figure(
         return Notice { title: params.title.clone(), message }.png();
     }
     let probes = index.probes(model);
-    let specs: Vec<RowSpec> =
-        probes.iter().map(|&p| (format!("{model}, {p}"), model, p)).collect();
+    let specs: Vec<RowSpec> = probes.iter().map(|&p| (format!("{model}, {p}"), model, p)).collect();
     let mut blocks = Vec::new();
     for &seq in sequences {
         if !probes.iter().any(|&p| index.rows.contains_key(&(seq, model, p))) {
@@ -477,7 +475,12 @@ fn gif_sheets<'a>(title: &str, n: usize, scale: u32, strips: &[Strip<'a>]) -> Ve
                 })
                 .collect();
             let caption = format!("step {}", k + 1);
-            Sheet { title: title.to_string(), n, scale, blocks: vec![Block { caption, columns, rows }] }
+            Sheet {
+                title: title.to_string(),
+                n,
+                scale,
+                blocks: vec![Block { caption, columns, rows }],
+            }
         })
         .collect()
 }

@@ -66,7 +66,8 @@ impl Curves {
         }
         if table.is_empty() {
             let splits: BTreeSet<&str> = metrics.iter().map(|r| r.split.as_str()).collect();
-            let which = params.split.as_ref().map(|s| format!(" of split `{s}`")).unwrap_or_default();
+            let which =
+                params.split.as_ref().map(|s| format!(" of split `{s}`")).unwrap_or_default();
             return Err(bad(format!(
                 "no rows of probe `true`{which} (splits: {}): no curves to draw",
                 splits.into_iter().collect::<Vec<_>>().join(", ")

@@ -201,7 +201,11 @@ impl Drawing for Notice {
             root.draw(&Text::new(self.title.as_str(), (w as i32 / 2, 30), center(size)))?;
         }
         let size = fitted_size(root, &self.message, 16.0, 8.0, width);
-        root.draw(&Text::new(self.message.as_str(), (w as i32 / 2, h as i32 / 2 + 10), center(size)))
+        root.draw(&Text::new(
+            self.message.as_str(),
+            (w as i32 / 2, h as i32 / 2 + 10),
+            center(size),
+        ))
     }
 }
 

@@ -351,17 +351,27 @@ fn polyline_strokes(svg: &str) -> Vec<String> {
         .collect()
 }
 
+/// The contents of the SVG's text elements, trimmed.
+fn texts(svg: &str) -> Vec<String> {
+    svg.split("<text")
+        .skip(1)
+        .filter_map(|e| {
+            let body = &e[e.find('>')? + 1..e.find("</text>")?];
+            Some(body.trim().to_string())
+        })
+        .collect()
+}
+
 fn hex(c: RGBColor) -> String {
     format!("#{:02X}{:02X}{:02X}", c.0, c.1, c.2)
 }
-
 
 #[test]
 fn the_curves_name_and_draw_every_model() {
     let out = run(&Default::default(), inputs());
     let svg = String::from_utf8(file(&out, "curves_svg").to_vec()).unwrap();
     for model in ["identity", "multi_cdna", "single_dna"] {
-        assert!(svg.contains(&format!(">{model}<")), "legend entry {model}");
+        assert!(texts(&svg).contains(&model.to_string()), "legend entry {model}");
     }
     let strokes = polyline_strokes(&svg);
     // multi_cdna and single_dna in the first two colors (legend swatch and two panels),
@@ -380,9 +390,11 @@ fn the_curves_name_and_draw_every_model() {
         predictions_table(1, &[("multi_cdna", TRUE)]),
         frames_table(1),
     );
-    let svg = String::from_utf8(file(&run(&Default::default(), one), "curves_svg").to_vec()).unwrap();
+    let svg =
+        String::from_utf8(file(&run(&Default::default(), one), "curves_svg").to_vec()).unwrap();
     assert!(!polyline_strokes(&svg).contains(&hex(crate::figure::series_color(1))));
-    assert!(!svg.contains(">single_dna<"));
+    assert_eq!(texts(&svg).iter().filter(|t| t.contains("_dna")).count(), 0);
+    assert!(texts(&svg).contains(&"multi_cdna".to_string()));
     let (w, h, _) = decode(file(&run(&Default::default(), inputs()), "curves"));
     assert_eq!(w, curves::WIDTH);
     assert!(h > curves::PANEL_HEIGHT, "{h}");
