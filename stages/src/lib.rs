@@ -43,6 +43,7 @@ pub fn registry() -> Registry {
     r.register::<video::push_sim::PushSim>();
     r.register::<video::predict_video::PredictVideo>();
     r.register::<video::train_video_gan::TrainVideoGan>();
+    r.register::<video::video_figures::VideoFigures>();
     r.register::<video::video_metrics::VideoMetrics>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);

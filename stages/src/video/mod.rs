@@ -9,6 +9,7 @@ pub mod predict_video;
 pub mod predictions;
 pub mod push_sim;
 pub mod train_video_gan;
+pub mod video_figures;
 pub mod video_metrics;
 
 use std::collections::BTreeMap;
