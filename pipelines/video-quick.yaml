@@ -84,6 +84,27 @@ stages:
     kind: video_metrics
     inputs: { frames: test_novel.frames, adv: pred_single_novel.predictions }
 
+  figures_single:
+    # The seed's figure 4 (SSIM and PSNR per step against identity), strips and GIF of truth over
+    # both single-frame models, and figures 5 and 6 (the probes).
+    kind: video_figures
+    inputs:
+      metrics: metrics_single.metrics
+      frames: test_seen.frames
+      adv: pred_single_seen.predictions
+      l2: pred_single_l2_seen.predictions
+    with: { title: "Single-frame DNA GAN on test_seen" }
+  figures_multi:
+    # The seed's figure 7: the multi-frame models at steps 1-4, strips and GIF.
+    kind: video_figures
+    inputs:
+      metrics: metrics_multi.metrics
+      frames: test_seen.frames
+      cdna: pred_cdna_seen.predictions
+      cdna_l2: pred_cdna_l2_seen.predictions
+      dna: pred_dna_seen.predictions
+    with: { title: "Multi-frame GANs on test_seen" }
+
   curves:
     kind: training_curves
     inputs: { single: single.log, single_l2: single_l2.log, cdna: cdna.log, cdna_l2: cdna_l2.log, dna: dna.log }
@@ -94,5 +115,17 @@ outputs:
   metrics_novel.metrics: results/video-quick/metrics_novel.parquet
   pred_single_seen.predictions: results/video-quick/predictions_single.parquet
   pred_single_seen.states: results/video-quick/states_single.parquet
+  test_seen.frames: results/video-quick/frames_test_seen.parquet
+  pred_cdna_seen.predictions: results/video-quick/predictions_cdna.parquet
+  pred_cdna_l2_seen.predictions: results/video-quick/predictions_cdna_l2.parquet
   single.log: results/video-quick/log_single.parquet
   curves.figure: results/video-quick/curves.png
+  figures_single.curves: results/video-quick/single_curves.png
+  figures_single.curves_svg: results/video-quick/single_curves.svg
+  figures_single.strips: results/video-quick/single_strips.png
+  figures_single.probes: results/video-quick/single_probes.png
+  figures_single.gif: results/video-quick/single_strips.gif
+  figures_multi.curves: results/video-quick/multi_curves.png
+  figures_multi.curves_svg: results/video-quick/multi_curves.svg
+  figures_multi.strips: results/video-quick/multi_strips.png
+  figures_multi.gif: results/video-quick/multi_strips.gif

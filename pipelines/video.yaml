@@ -83,6 +83,27 @@ stages:
     kind: video_metrics
     inputs: { frames: test_novel.frames, adv: pred_single_novel.predictions }
 
+  figures_single:
+    # The seed's figure 4 (SSIM and PSNR per step against identity), strips and GIF of truth over
+    # both single-frame models, and figures 5 and 6 (the probes).
+    kind: video_figures
+    inputs:
+      metrics: metrics_single.metrics
+      frames: test_seen.frames
+      adv: pred_single_seen.predictions
+      l2: pred_single_l2_seen.predictions
+    with: { title: "Single-frame DNA GAN on test_seen" }
+  figures_multi:
+    # The seed's figure 7: the multi-frame models at steps 1-4, strips and GIF.
+    kind: video_figures
+    inputs:
+      metrics: metrics_multi.metrics
+      frames: test_seen.frames
+      cdna: pred_cdna_seen.predictions
+      cdna_l2: pred_cdna_l2_seen.predictions
+      dna: pred_dna_seen.predictions
+    with: { title: "Multi-frame GANs on test_seen" }
+
   curves:
     kind: training_curves
     inputs: { single: single.log, single_l2: single_l2.log, cdna: cdna.log, cdna_l2: cdna_l2.log, dna: dna.log }
@@ -93,5 +114,17 @@ outputs:
   metrics_novel.metrics: results/video/metrics_novel.parquet
   pred_single_seen.predictions: results/video/predictions_single.parquet
   pred_single_seen.states: results/video/states_single.parquet
+  test_seen.frames: results/video/frames_test_seen.parquet
+  pred_cdna_seen.predictions: results/video/predictions_cdna.parquet
+  pred_cdna_l2_seen.predictions: results/video/predictions_cdna_l2.parquet
   single.log: results/video/log_single.parquet
   curves.figure: results/video/curves.png
+  figures_single.curves: results/video/single_curves.png
+  figures_single.curves_svg: results/video/single_curves.svg
+  figures_single.strips: results/video/single_strips.png
+  figures_single.probes: results/video/single_probes.png
+  figures_single.gif: results/video/single_strips.gif
+  figures_multi.curves: results/video/multi_curves.png
+  figures_multi.curves_svg: results/video/multi_curves.svg
+  figures_multi.strips: results/video/multi_strips.png
+  figures_multi.gif: results/video/multi_strips.gif

@@ -321,6 +321,16 @@ fn tiny_video_quick_pipeline_runs_end_to_end_twice() {
     }
     let states = read_table(&p.join("results/video-quick/states_single.parquet"));
     assert_eq!(states.num_rows(), 2 * 6 * 3, "2 sequences, 6 steps, 3 probes");
+    for figure in
+        ["single_curves.png", "single_strips.png", "single_probes.png", "multi_strips.png"]
+    {
+        let png = std::fs::read(p.join(&format!("results/video-quick/{figure}"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{figure}");
+    }
+    for gif in ["single_strips.gif", "multi_strips.gif"] {
+        let bytes = std::fs::read(p.join(&format!("results/video-quick/{gif}"))).unwrap();
+        assert_eq!(&bytes[..6], b"GIF89a", "{gif}");
+    }
 }
 
 /// Issue #13's byte-identity: the shipped plain branch (`pg_finetune` with `weights: constant`),

@@ -1,6 +1,6 @@
 //! The video-prediction family (`specs/video.md`, seed 003): the stage kinds `push_sim`,
-//! `train_video_gan`, `predict_video` and `video_metrics` and the artifacts `frames`,
-//! `predictions` and `metrics`. The simulator and the
+//! `train_video_gan`, `predict_video`, `video_metrics` and `video_figures` and the artifacts
+//! `frames`, `predictions` and `metrics`. The simulator and the
 //! metrics themselves live in the `video` crate; these files are the adapters to tables.
 
 pub mod frames;

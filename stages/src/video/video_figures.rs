@@ -93,8 +93,12 @@ impl StageKind for VideoFigures {
         each probe, and the strips as an animated GIF";
     const INPUTS: &'static [Port] = &[
         Port::new("metrics", METRICS, "PSNR and SSIM per model and step (video_metrics)"),
-        Port::new("predictions", PREDICTIONS, "predicted frames (predict_video)"),
         Port::new("frames", FRAMES, "the true frames the predictions are of (push_sim)"),
+        Port::variadic(
+            "predictions",
+            PREDICTIONS,
+            "predicted frames (predict_video), any number under names of your choosing",
+        ),
     ];
     const OUTPUTS: &'static [Port] = &[
         Port::new("curves", FIGURE, "SSIM and PSNR per step, one line per model, as PNG"),
@@ -128,7 +132,24 @@ impl StageKind for VideoFigures {
 
     fn run(params: &VideoFiguresParams, ctx: &Context) -> Result<Outputs, StageError> {
         let metrics = read_metrics(ctx.table("metrics")?)?;
-        let preds = PredictionsView::new(ctx.table("predictions")?)
+        let names: Vec<String> = ctx
+            .inputs()
+            .map(|(n, _)| n.to_string())
+            .filter(|n| n != "metrics" && n != "frames")
+            .collect();
+        let mut tables = Vec::with_capacity(names.len());
+        for name in &names {
+            tables.push(ctx.table(name)?);
+        }
+        let first = tables.first().ok_or(StageError::MissingInput("predictions".into()))?;
+        let joined = arrow::compute::concat_batches(&first.schema(), tables.iter().copied())
+            .map_err(|e| {
+                StageError::bad_input(
+                    &names.join(", "),
+                    format!("the predictions inputs do not share one schema: {e}"),
+                )
+            })?;
+        let preds = PredictionsView::new(&joined)
             .map_err(|e| StageError::bad_input("predictions", e.to_string()))?;
         let frames = FramesView::new(ctx.table("frames")?)
             .map_err(|e| StageError::bad_input("frames", e.to_string()))?;

@@ -166,36 +166,35 @@ fn main() {
         }
     }
     // (model, width, batch, iterations) per configuration, then the Python.
-    let (configs, python): (Vec<(String, f64, usize, usize)>, String) =
-        match positional.first() {
-            Some(list) if list.contains(':') => (
-                list.split(',')
-                    .map(|c| {
-                        let f: Vec<&str> = c.split(':').collect();
-                        assert_eq!(f.len(), 4, "configuration {c:?}: want MODEL:WIDTH:BATCH:ITERS");
-                        (
-                            f[0].to_string(),
-                            f[1].parse().expect("width"),
-                            f[2].parse().expect("batch"),
-                            f[3].parse().expect("iterations"),
-                        )
-                    })
-                    .collect(),
-                positional.get(1).cloned().unwrap_or_else(|| "python3".into()),
-            ),
-            _ => {
-                let p = |i: usize, d: &str| positional.get(i).cloned().unwrap_or_else(|| d.into());
-                (
-                    vec![(
-                        p(0, "single_dna"),
-                        p(1, "0.25").parse().expect("width"),
-                        p(2, "16").parse().expect("batch"),
-                        p(3, "5").parse().expect("iterations"),
-                    )],
-                    p(4, "python3"),
-                )
-            }
-        };
+    let (configs, python): (Vec<(String, f64, usize, usize)>, String) = match positional.first() {
+        Some(list) if list.contains(':') => (
+            list.split(',')
+                .map(|c| {
+                    let f: Vec<&str> = c.split(':').collect();
+                    assert_eq!(f.len(), 4, "configuration {c:?}: want MODEL:WIDTH:BATCH:ITERS");
+                    (
+                        f[0].to_string(),
+                        f[1].parse().expect("width"),
+                        f[2].parse().expect("batch"),
+                        f[3].parse().expect("iterations"),
+                    )
+                })
+                .collect(),
+            positional.get(1).cloned().unwrap_or_else(|| "python3".into()),
+        ),
+        _ => {
+            let p = |i: usize, d: &str| positional.get(i).cloned().unwrap_or_else(|| d.into());
+            (
+                vec![(
+                    p(0, "single_dna"),
+                    p(1, "0.25").parse().expect("width"),
+                    p(2, "16").parse().expect("batch"),
+                    p(3, "5").parse().expect("iterations"),
+                )],
+                p(4, "python3"),
+            )
+        }
+    };
     for (m, ..) in &configs {
         kind(m);
     }
