@@ -8,8 +8,8 @@
 //! 2. unless λ_adv = 0 (the "L2" ablation, which has no discriminator to train), the
 //!    discriminator steps on BCE(D(x, a, y), 0.9) + BCE(D(x, a, G(x, a)), 0) (one-sided label
 //!    smoothing), then every discriminator variable except batch norms is clipped to ±`clip`;
-//! 3. the generator steps on λ_adv · BCE(D(x, a, G(x, a)), 1) + λ_lp · mean |G(x, a) − y|ᵖ
-//!    + λ_state · mean (ŝ − s)² (means over every element, so the weights do not depend on the
+//! 3. the generator steps on λ_adv · BCE(D(x, a, G(x, a)), 1) + λ_lp · mean |G(x, a) − y|ᵖ +
+//!    λ_state · mean (ŝ − s)² (means over every element, so the weights do not depend on the
 //!    image size).
 //!
 //! Iteration k draws its clips from the stream `("batch", k)` of the stage seed and nothing
@@ -798,6 +798,36 @@ mod tests {
         }
         assert_eq!(resumed.checkpoint().unwrap().to_bytes().unwrap(), want);
         assert_ne!(ck.to_bytes().unwrap(), want);
+    }
+
+    /// The same with the real models at a tiny width (batch norms, both Adams, clipping).
+    #[test]
+    fn real_models_resume_to_the_bytes_of_a_straight_run() {
+        let data = data();
+        for model in [ModelKind::SingleDna, ModelKind::MultiCdna] {
+            let arch = Architecture { width: 0.0625, cdna_k: 4, ..Architecture::spec(model) };
+            let config = TrainConfig { batch_size: 2, ..TrainConfig::spec(model) };
+            let fresh = || VideoTrainer::new(&arch, 5, config, Device::Cpu).unwrap();
+            let mut straight = fresh();
+            for _ in 0..3 {
+                straight.train_step(&data).unwrap();
+            }
+            let want = straight.checkpoint().unwrap().to_bytes().unwrap();
+            let mut first = fresh();
+            first.train_step(&data).unwrap();
+            let bytes = first.checkpoint().unwrap().to_bytes().unwrap();
+            let mut resumed = VideoTrainer::from_checkpoint(
+                &Checkpoint::from_bytes(&bytes).unwrap(),
+                5,
+                config,
+                Device::Cpu,
+            )
+            .unwrap();
+            for _ in 0..2 {
+                resumed.train_step(&data).unwrap();
+            }
+            assert_eq!(resumed.checkpoint().unwrap().to_bytes().unwrap(), want, "{model:?}");
+        }
     }
 
     #[test]
