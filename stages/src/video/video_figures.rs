@@ -145,7 +145,7 @@ impl StageKind for VideoFigures {
         let joined = arrow::compute::concat_batches(&first.schema(), tables.iter().copied())
             .map_err(|e| {
                 StageError::bad_input(
-                    &names.join(", "),
+                    names.join(", "),
                     format!("the predictions inputs do not share one schema: {e}"),
                 )
             })?;
