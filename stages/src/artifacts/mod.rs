@@ -31,3 +31,6 @@ pub const FIGURE: ArtifactType =
     ArtifactType { name: "figure", form: Form::File { extension: "png" }, version: 1 };
 pub const SVG: ArtifactType =
     ArtifactType { name: "svg", form: Form::File { extension: "svg" }, version: 1 };
+/// An animated GIF (`video_figures`).
+pub const GIF: ArtifactType =
+    ArtifactType { name: "gif", form: Form::File { extension: "gif" }, version: 1 };

@@ -194,7 +194,10 @@ impl StageKind for TrainVideoGan {
         if p.frame_step == 0 {
             return Err(ParamError::new("frame_step", "must be positive"));
         }
-        p.architecture().check().map_err(|e| ParamError::new("width", e))?;
+        if let Err(e) = p.architecture().check() {
+            let path = if e.starts_with("width") { "width" } else { "dna_k" };
+            return Err(ParamError::new(path, e));
+        }
         p.device.validate("device")
     }
 
@@ -381,6 +384,9 @@ mod tests {
         let l2 = TrainVideoGanParams { adv: Some(0.0), ..single };
         assert_eq!(l2.config().adv, 0.0);
         assert!(TrainVideoGan::validate(&TrainVideoGanParams { p: Some(3), ..l2.clone() }).is_err());
-        assert!(TrainVideoGan::validate(&TrainVideoGanParams { width: 0.0, ..l2 }).is_err());
+        let e = TrainVideoGan::validate(&TrainVideoGanParams { width: 0.0, ..l2.clone() });
+        assert_eq!(e.unwrap_err().path, "width");
+        let e = TrainVideoGan::validate(&TrainVideoGanParams { dna_k: Some(0), ..l2 });
+        assert_eq!(e.unwrap_err().path, "dna_k");
     }
 }

@@ -23,22 +23,16 @@ use std::collections::{BTreeMap, BTreeSet};
 use arrow::array::{Array, ArrayRef, AsArray};
 use arrow::datatypes::{Float64Type, UInt16Type};
 use arrow::record_batch::RecordBatch;
-use engine::{
-    Artifact, ArtifactType, Context, Form, Outputs, ParamError, Port, StageError, StageKind,
-};
+use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::frames::{FramesView, FRAMES};
 use super::metrics::{MetricRow, METRICS};
 use super::predictions::{PredictionsView, PREDICTIONS};
-use crate::artifacts::{FIGURE, SVG};
+use crate::artifacts::{FIGURE, GIF, SVG};
 use crate::figure::Drawing;
 use sheet::{Block, Notice, Row, Sheet};
-
-/// An animated GIF.
-pub const GIF: ArtifactType =
-    ArtifactType { name: "gif", form: Form::File { extension: "gif" }, version: 1 };
 
 /// The `video_figures` kind.
 pub struct VideoFigures;

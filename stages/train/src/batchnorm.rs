@@ -128,9 +128,19 @@ impl BatchNorm {
 
     /// Evaluation mode: normalize with the running statistics, then apply `act`.
     pub fn forward_eval(&self, x: &Tensor, act: Activation) -> Result<Tensor> {
+        self.forward_eval_with(x, act, false)
+    }
+
+    /// Evaluation mode; with `frozen`, γ and β take no gradient (gradients still flow to `x`).
+    pub fn forward_eval_with(&self, x: &Tensor, act: Activation, frozen: bool) -> Result<Tensor> {
+        let (gamma, beta) = if frozen {
+            (self.gamma.as_detached_tensor(), self.beta.as_detached_tensor())
+        } else {
+            (self.gamma.as_tensor().clone(), self.beta.as_tensor().clone())
+        };
         let shape = channel_shape(x);
-        let scale = (self.running_var.affine(1.0, EPS)?.sqrt()?.recip()? * self.gamma.as_tensor())?;
-        let shift = (self.beta.as_tensor() - (&self.running_mean * &scale)?)?;
+        let scale = (self.running_var.affine(1.0, EPS)?.sqrt()?.recip()? * gamma)?;
+        let shift = (beta - (&self.running_mean * &scale)?)?;
         let y = x
             .broadcast_mul(&scale.reshape(shape.clone())?)?
             .broadcast_add(&shift.reshape(shape)?)?;
@@ -430,6 +440,6 @@ pub fn bn_forward(
 ) -> Result<Tensor> {
     match mode {
         Mode::Train => bn.forward_train(x, act, frozen),
-        Mode::Eval => bn.forward_eval(x, act),
+        Mode::Eval => bn.forward_eval_with(x, act, frozen),
     }
 }

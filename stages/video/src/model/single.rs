@@ -171,18 +171,8 @@ impl Layer {
     }
 }
 
-/// Batch norm fused with `p.act`. In evaluation mode with `frozen`, γ and β are read detached:
-/// `bn_forward`'s evaluation mode reads them as tracked variables whatever `frozen` says.
+/// Batch norm fused with `p.act`, in `p.mode`, its γ and β detached when `p.frozen`.
 fn normalize(bn: &mut BatchNorm, x: &Tensor, p: Pass) -> Result<Tensor> {
-    if p.frozen && p.mode == Mode::Eval {
-        let detached = BatchNorm {
-            gamma: Var::from_tensor(&bn.gamma.as_detached_tensor())?,
-            beta: Var::from_tensor(&bn.beta.as_detached_tensor())?,
-            running_mean: bn.running_mean.clone(),
-            running_var: bn.running_var.clone(),
-        };
-        return detached.forward_eval(x, p.act);
-    }
     bn_forward(bn, x, p.act, p.mode, p.frozen)
 }
 
