@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use train::checkpoint::{self as st, Metadata};
+use train::checkpoint as st;
 
 use crate::arch::Architecture;
 use crate::{GanError, Result};
@@ -33,34 +33,25 @@ fn bad(message: impl Into<String>) -> GanError {
 impl Checkpoint {
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         let arch = serde_json::to_string(&self.architecture).map_err(|e| bad(e.to_string()))?;
-        let meta: Metadata = [
-            ("format", FORMAT.to_string()),
-            ("architecture", arch),
-            ("iteration", self.iteration.to_string()),
-            ("seed", self.seed.to_string()),
-            ("adam.generator.step", self.generator_steps.to_string()),
-            ("adam.discriminator.step", self.discriminator_steps.to_string()),
-        ]
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), v))
-        .collect();
-        Ok(st::to_bytes(&self.tensors, &meta)?)
+        let progress = st::Progress {
+            iteration: self.iteration,
+            seed: self.seed,
+            generator_steps: self.generator_steps,
+            discriminator_steps: self.discriminator_steps,
+        };
+        Ok(st::write_training(&self.tensors, FORMAT, arch, &progress, &[])?)
     }
 
     pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
-        let (tensors, meta) = st::from_bytes(bytes)?;
-        let format = st::meta(&meta, "format")?;
-        if format != FORMAT {
-            return Err(bad(format!("format `{format}` is not `{FORMAT}`")));
-        }
+        let (tensors, meta, progress) = st::read_training(bytes, FORMAT, "")?;
         let architecture: Architecture = serde_json::from_str(st::meta(&meta, "architecture")?)
             .map_err(|e| bad(format!("architecture: {e}")))?;
         Ok(Self {
             architecture,
-            iteration: st::meta_u64(&meta, "iteration")?,
-            seed: st::meta_u64(&meta, "seed")?,
-            generator_steps: st::meta_u64(&meta, "adam.generator.step")?,
-            discriminator_steps: st::meta_u64(&meta, "adam.discriminator.step")?,
+            iteration: progress.iteration,
+            seed: progress.seed,
+            generator_steps: progress.generator_steps,
+            discriminator_steps: progress.discriminator_steps,
             tensors,
         })
     }

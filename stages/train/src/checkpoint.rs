@@ -78,6 +78,61 @@ pub fn meta_u64(metadata: &Metadata, key: &str) -> Result<u64> {
     meta(metadata, key)?.parse().map_err(|e| bad(format!("metadata `{key}`: {e}")))
 }
 
+/// What every training checkpoint's metadata records beside its model's own keys: the
+/// iterations done, the seed of the run that wrote it and the updates of both optimizers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Progress {
+    pub iteration: u64,
+    pub seed: u64,
+    pub generator_steps: u64,
+    pub discriminator_steps: u64,
+}
+
+/// A training checkpoint's bytes: `tensors` with the metadata `format`, `architecture` (JSON
+/// text), `iteration`, `seed`, `adam.generator.step`, `adam.discriminator.step` and `extra`.
+pub fn write_training(
+    tensors: &Tensors,
+    format: &str,
+    architecture: String,
+    progress: &Progress,
+    extra: &[(&str, String)],
+) -> Result<Vec<u8>> {
+    let mut meta: Metadata = [
+        ("format", format.to_string()),
+        ("architecture", architecture),
+        ("iteration", progress.iteration.to_string()),
+        ("seed", progress.seed.to_string()),
+        ("adam.generator.step", progress.generator_steps.to_string()),
+        ("adam.discriminator.step", progress.discriminator_steps.to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    meta.extend(extra.iter().map(|(k, v)| (k.to_string(), v.clone())));
+    to_bytes(tensors, &meta)
+}
+
+/// The tensors, metadata and progress of [`write_training`]'s bytes, which must be of
+/// `format` (`what` ends the error otherwise, e.g. " (not a video model's checkpoint)").
+pub fn read_training(
+    bytes: &[u8],
+    format: &str,
+    what: &str,
+) -> Result<(Tensors, Metadata, Progress)> {
+    let (tensors, metadata) = from_bytes(bytes)?;
+    let found = meta(&metadata, "format")?;
+    if found != format {
+        return Err(bad(format!("format `{found}` is not `{format}`{what}")));
+    }
+    let progress = Progress {
+        iteration: meta_u64(&metadata, "iteration")?,
+        seed: meta_u64(&metadata, "seed")?,
+        generator_steps: meta_u64(&metadata, "adam.generator.step")?,
+        discriminator_steps: meta_u64(&metadata, "adam.discriminator.step")?,
+    };
+    Ok((tensors, metadata, progress))
+}
+
 /// Adds `t` (f32, any device) under `name`.
 pub fn put(tensors: &mut Tensors, name: impl Into<String>, t: &Tensor) -> Result<()> {
     let values = t.flatten_all()?.to_vec1::<f32>()?;
