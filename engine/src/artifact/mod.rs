@@ -42,6 +42,8 @@ use rayon::prelude::*;
 
 use crate::stage::{Artifact, ArtifactType, Form};
 
+mod nested;
+
 /// Parquet key-value metadata naming the artifact type.
 pub const TYPE_KEY: &str = "pipeline.artifact";
 /// Parquet key-value metadata holding the artifact type's version.
@@ -548,6 +550,18 @@ impl TableFile {
         rows: usize,
         column: usize,
     ) -> Result<ArrayRef, ArtifactError> {
+        let want = self.schema.field(column).data_type();
+        let meta = self.metadata.metadata();
+        let groups: Vec<usize> = match group {
+            Some(g) => vec![g],
+            None => (0..meta.num_row_groups()).collect(),
+        };
+        let file_field = self.metadata.schema().field(column);
+        if let Some(array) =
+            nested::read_fixed_lists(&self.source, meta, file_field, column, &groups, want)
+        {
+            return Ok(array);
+        }
         let builder = ParquetRecordBatchReaderBuilder::new_with_metadata(
             self.source.clone(),
             self.metadata.clone(),
@@ -570,7 +584,6 @@ impl TableFile {
                 arrow::compute::concat(&refs).map_err(ArtifactError::Arrow)?
             }
         };
-        let want = self.schema.field(column).data_type();
         if array.data_type() == want {
             Ok(array)
         } else {
