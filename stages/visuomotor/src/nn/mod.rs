@@ -1,0 +1,1 @@
+//! Network pieces of the visuomotor models beyond what `train` has (filled in by the models).

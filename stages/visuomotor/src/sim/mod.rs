@@ -1,0 +1,1 @@
+//! `pick_sim` (`specs/visuomotor.md`, "Data"): filled in by its issue.
