@@ -18,6 +18,7 @@ pub mod batchnorm;
 pub mod checkpoint;
 pub mod cpu;
 pub mod driver;
+pub mod gradcheck;
 pub mod init;
 pub mod loss;
 pub mod rng;

@@ -99,7 +99,7 @@ pub fn normalize_kernels(kernels: &Tensor) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{DType, Device, Var};
+    use candle_core::{DType, Device};
 
     /// A deterministic pseudo-random tensor in [−1, 1).
     fn values(shape: &[usize], salt: u64) -> Tensor {
@@ -245,32 +245,8 @@ mod tests {
         assert!(vec4(&cdna(&frame, &k).unwrap()).iter().all(|&x| (x - 0.25).abs() < 1e-12));
     }
 
-    /// Central finite differences of `f` (a scalar of the inputs) against autograd, at a few
-    /// coordinates of each input.
     fn check_gradients(inputs: &[Tensor], f: &dyn Fn(&[Tensor]) -> Tensor) {
-        let vars: Vec<Var> = inputs.iter().map(|t| Var::from_tensor(t).unwrap()).collect();
-        let tensors: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
-        let grads = f(&tensors).backward().unwrap();
-        let eps = 1e-6;
-        for (a, var) in vars.iter().enumerate() {
-            let g = vec4(grads.get(var.as_tensor()).unwrap());
-            let base = vec4(var.as_tensor());
-            for idx in (0..base.len()).step_by((base.len() / 7).max(1)) {
-                let eval = |d: f64| {
-                    let mut v = base.clone();
-                    v[idx] += d;
-                    let mut ins = inputs.to_vec();
-                    ins[a] = Tensor::from_vec(v, inputs[a].dims(), &Device::Cpu).unwrap();
-                    f(&ins).to_scalar::<f64>().unwrap()
-                };
-                let fd = (eval(eps) - eval(-eps)) / (2.0 * eps);
-                assert!(
-                    (fd - g[idx]).abs() < 1e-6 * (1.0 + fd.abs()),
-                    "input {a}[{idx}]: {fd} vs {}",
-                    g[idx]
-                );
-            }
-        }
+        train::gradcheck::check_gradients(inputs, f, 7, 1e-6);
     }
 
     #[test]
