@@ -3,5 +3,7 @@
 //! and the self-attention block of SAGAN. Each is checked against direct computations and finite
 //! differences (and spectral normalization against an SVD).
 
+pub mod attention;
 pub mod lstm;
 pub mod mdn;
+pub mod spectral;

@@ -1,0 +1,199 @@
+//! The self-attention block of SAGAN (Zhang et al., 2019), placed at 16×16 in the `sagan`
+//! variant's generator and discriminator (`specs/visuomotor.md`).
+//!
+//! For a feature map x (N, C, H, W) seen as P = H·W positions x_i ∈ ℝᶜ, with 1×1 convolutions
+//! f, g (C → C/8) and h (C → C):
+//!
+//! ```text
+//! s_ij  = f(x_i)ᵀ g(x_j)
+//! β_ji  = exp(s_ij) / Σ_i exp(s_ij)        (softmax over the attended positions i)
+//! o_j   = Σ_i β_ji h(x_i)
+//! y_j   = γ·o_j + x_j                      (γ learned, from 0)
+//! ```
+//!
+//! The weights can be given from outside ([`SelfAttention::forward_with`]), so that the model
+//! spectrally normalizes them.
+
+use candle_core::{Result, Tensor, Var, D};
+use train::Init;
+
+/// The block's variables.
+pub struct SelfAttention {
+    pub channels: usize,
+    /// (C/8, C), (C/8, C), (C, C) and their biases.
+    pub w_f: Var,
+    pub b_f: Var,
+    pub w_g: Var,
+    pub b_g: Var,
+    pub w_h: Var,
+    pub b_h: Var,
+    /// (1), starts at 0: the block begins as the identity.
+    pub gamma: Var,
+}
+
+impl SelfAttention {
+    /// A block over `channels` channels (at least 8), its variables named `<name>.*`, weights
+    /// from N(0, 0.02²) (the DCGAN convention of the models).
+    pub fn new(init: &mut Init, name: &str, channels: usize) -> Result<Self> {
+        if channels < 8 {
+            candle_core::bail!("self-attention needs at least 8 channels, not {channels}");
+        }
+        let key = channels / 8;
+        let mut w = |part: &str, rows: usize| {
+            init.normal(&format!("{name}.{part}"), &[rows, channels], 0.0, 0.02)
+        };
+        let (w_f, w_g, w_h) = (w("w_f", key)?, w("w_g", key)?, w("w_h", channels)?);
+        Ok(Self {
+            channels,
+            w_f,
+            w_g,
+            w_h,
+            b_f: init.constant(&format!("{name}.b_f"), &[key], 0.0)?,
+            b_g: init.constant(&format!("{name}.b_g"), &[key], 0.0)?,
+            b_h: init.constant(&format!("{name}.b_h"), &[channels], 0.0)?,
+            gamma: init.constant(&format!("{name}.gamma"), &[1], 0.0)?,
+        })
+    }
+
+    /// The block with its own weights.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_with(x, self.w_f.as_tensor(), self.w_g.as_tensor(), self.w_h.as_tensor())
+    }
+
+    /// The block with the given f, g and h weights (e.g. spectrally normalized ones).
+    pub fn forward_with(
+        &self,
+        x: &Tensor,
+        w_f: &Tensor,
+        w_g: &Tensor,
+        w_h: &Tensor,
+    ) -> Result<Tensor> {
+        let (n, c, h, w) = x.dims4()?;
+        let flat = x.reshape((n, c, h * w))?;
+        let conv = |weight: &Tensor, bias: &Var| -> Result<Tensor> {
+            weight.broadcast_matmul(&flat)?.broadcast_add(&bias.as_tensor().unsqueeze(1)?)
+        };
+        let (f, g, hv) = (conv(w_f, &self.b_f)?, conv(w_g, &self.b_g)?, conv(w_h, &self.b_h)?);
+        // s[n, i, j] = f_i · g_j; softmax over i for each j.
+        let s = f.transpose(1, 2)?.contiguous()?.matmul(&g)?;
+        let beta = candle_nn::ops::softmax(&s, D::Minus2)?;
+        let o = hv.matmul(&beta)?; // o[n, :, j] = Σ_i h[n, :, i] β[n, i, j]
+        (o.broadcast_mul(self.gamma.as_tensor())? + flat)?.reshape((n, c, h, w))
+    }
+
+    pub fn vars(&self) -> Vec<&Var> {
+        vec![&self.w_f, &self.b_f, &self.w_g, &self.b_g, &self.w_h, &self.b_h, &self.gamma]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+
+    fn values(shape: &[usize], seed: u64) -> Tensor {
+        let n = shape.iter().product();
+        let v = train::rng::normal(&mut train::rng::stream(seed, "test", 0), n, 0.0, 1.0);
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap().to_dtype(DType::F64).unwrap()
+    }
+
+    /// A block in f64 with weights of order 0.5 and γ away from 0.
+    fn block(c: usize) -> SelfAttention {
+        let mut k = 40;
+        let mut var = |shape: &[usize]| {
+            k += 1;
+            Var::from_tensor(&(values(shape, k) * 0.5).unwrap()).unwrap()
+        };
+        SelfAttention {
+            channels: c,
+            w_f: var(&[c / 8, c]),
+            b_f: var(&[c / 8]),
+            w_g: var(&[c / 8, c]),
+            b_g: var(&[c / 8]),
+            w_h: var(&[c, c]),
+            b_h: var(&[c]),
+            gamma: Var::from_tensor(&Tensor::new(&[0.7f64], &Device::Cpu).unwrap()).unwrap(),
+        }
+    }
+
+    /// The equations of the module docs as loops over positions and channels.
+    fn naive(b: &SelfAttention, x: &Tensor) -> Vec<f64> {
+        let (n, c, hh, ww) = x.dims4().unwrap();
+        let p = hh * ww;
+        let xs = x.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        let m = |v: &Var| v.as_tensor().to_vec2::<f64>().unwrap();
+        let v1 = |v: &Var| v.as_tensor().to_vec1::<f64>().unwrap();
+        let (wf, wg, wh) = (m(&b.w_f), m(&b.w_g), m(&b.w_h));
+        let (bf, bg, bh) = (v1(&b.b_f), v1(&b.b_g), v1(&b.b_h));
+        let gamma = v1(&b.gamma)[0];
+        let mut out = vec![0.0; xs.len()];
+        for s in 0..n {
+            let at = |ch: usize, i: usize| xs[(s * c + ch) * p + i];
+            let proj = |w: &[Vec<f64>], bias: &[f64], i: usize| -> Vec<f64> {
+                w.iter()
+                    .zip(bias)
+                    .map(|(row, b0)| b0 + (0..c).map(|ch| row[ch] * at(ch, i)).sum::<f64>())
+                    .collect()
+            };
+            for j in 0..p {
+                let gj = proj(&wg, &bg, j);
+                let scores: Vec<f64> = (0..p)
+                    .map(|i| proj(&wf, &bf, i).iter().zip(&gj).map(|(a, b)| a * b).sum())
+                    .collect();
+                let max = scores.iter().cloned().fold(f64::MIN, f64::max);
+                let z: f64 = scores.iter().map(|v| (v - max).exp()).sum();
+                for ch in 0..c {
+                    let o: f64 =
+                        (0..p).map(|i| (scores[i] - max).exp() / z * proj(&wh, &bh, i)[ch]).sum();
+                    out[(s * c + ch) * p + j] = gamma * o + at(ch, j);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_block_matches_a_naive_loop() {
+        let b = block(16);
+        let x = values(&[2, 16, 3, 4], 1);
+        let got = b.forward(&x).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        let want = naive(&b, &x);
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!((g - w).abs() < 1e-10, "{i}: {g} vs {w}");
+        }
+    }
+
+    #[test]
+    fn a_new_block_is_the_identity() {
+        let dev = Device::Cpu;
+        let mut init = Init::new(2, &dev);
+        let b = SelfAttention::new(&mut init, "attn", 8).unwrap();
+        let x = values(&[1, 8, 2, 2], 3).to_dtype(DType::F32).unwrap();
+        let y = b.forward(&x).unwrap();
+        assert_eq!(
+            y.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            x.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+        );
+        assert_eq!(init.vars.len(), b.vars().len());
+        assert!(SelfAttention::new(&mut init, "small", 4).is_err());
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        let b = block(8);
+        let probe = values(&[2, 8, 2, 3], 9);
+        let f = |t: &[Tensor]| {
+            (b.forward_with(&t[0], &t[1], &t[2], &t[3]).unwrap() * &probe)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+        };
+        let inputs = [
+            values(&[2, 8, 2, 3], 8),
+            b.w_f.as_tensor().clone(),
+            b.w_g.as_tensor().clone(),
+            b.w_h.as_tensor().clone(),
+        ];
+        train::gradcheck::check_gradients(&inputs, &f, 12, 1e-6);
+    }
+}
