@@ -101,8 +101,9 @@ def main():
     if args.record:
         build_cmd = ["cargo", "build", "--workspace", "--features", "test-stages", "--bin", "pipeline", "--example", "bench_io"]
         subprocess.run(build_cmd, cwd=HERE.parent, env={**os.environ, "CARGO_PROFILE_DEV_OPT_LEVEL": "3"}, check=True)
-        args.pipeline = str(HERE.parent / "target" / "debug" / "pipeline")
-        args.bench_io = str(HERE.parent / "target" / "debug" / "examples" / "bench_io")
+        target = pathlib.Path(os.environ.get("CARGO_TARGET_DIR", HERE.parent / "target"))
+        args.pipeline = str(target / "debug" / "pipeline")
+        args.bench_io = str(target / "debug" / "examples" / "bench_io")
     elif not (args.pipeline and args.bench_io):
         ap.error("give --pipeline and --bench-io, or --record")
     started = datetime.datetime.now(datetime.timezone.utc)

@@ -519,19 +519,38 @@ impl TableFile {
                 .collect(),
             None => vec![(None, rows)],
         };
+        // A column the nested fast path reads takes every row group in one task, into one
+        // buffer (no concatenation afterwards); the others take a task per row group.
+        let whole: Vec<bool> = (0..count)
+            .map(|c| {
+                groups.len() > 1
+                    && nested::takes(
+                        self.metadata.schema().field(c),
+                        self.schema.field(c).data_type(),
+                    )
+            })
+            .collect();
         let parts = (0..count * groups.len())
             .into_par_iter()
             .map(|task| {
-                let (g, rows) = groups[task % groups.len()];
-                self.read_column(g, rows, task / groups.len())
+                let (column, part) = (task / groups.len(), task % groups.len());
+                match (whole[column], part) {
+                    (true, 0) => self.read_column(None, self.num_rows(), column).map(Some),
+                    (true, _) => Ok(None),
+                    (false, _) => {
+                        let (g, rows) = groups[part];
+                        self.read_column(g, rows, column).map(Some)
+                    }
+                }
             })
             .collect::<Result<Vec<_>, _>>()?;
         let columns = parts
             .chunks(groups.len())
             .map(|parts| match parts {
-                [one] => Ok(Arc::clone(one)),
+                [Some(one), ..] if parts[1..].iter().all(Option::is_none) => Ok(Arc::clone(one)),
                 _ => {
-                    let refs: Vec<&dyn Array> = parts.iter().map(|a| a.as_ref()).collect();
+                    let refs: Vec<&dyn Array> =
+                        parts.iter().flatten().map(|a| a.as_ref()).collect();
                     arrow::compute::concat(&refs).map_err(ArtifactError::Arrow)
                 }
             })

@@ -17,10 +17,10 @@
 use std::sync::Arc;
 
 use arrow::array::{ArrayRef, FixedSizeListArray, ListArray, PrimitiveArray};
-use arrow::buffer::{Buffer, MutableBuffer, OffsetBuffer, ScalarBuffer};
+use arrow::buffer::{Buffer, OffsetBuffer, ScalarBuffer};
 use arrow::datatypes::{
-    ArrowPrimitiveType, DataType, Field, FieldRef, Float32Type, Float64Type, Int32Type, Int64Type,
-    UInt32Type, UInt64Type,
+    ArrowNativeType, ArrowPrimitiveType, DataType, Field, FieldRef, Float32Type, Float64Type,
+    Int32Type, Int64Type, UInt32Type, UInt64Type,
 };
 use parquet::column::reader::{ColumnReader, ColumnReaderImpl};
 use parquet::data_type::DataType as ParquetType;
@@ -51,54 +51,68 @@ pub(super) fn read_fixed_lists<R: ChunkReader + Clone + 'static>(
     if col.max_def_level() != 2 || col.max_rep_level() != 2 {
         return None;
     }
-    let source = Arc::new(source.clone());
-    let mut parts = Parts::new(n);
-    for &g in groups {
-        let rows = usize::try_from(meta.row_group(g).num_rows()).ok()?;
-        // The number of levels, as the footer says: the buffers are allocated once.
-        let levels = usize::try_from(meta.row_group(g).column(leaf).num_values()).ok()?;
-        let props = Arc::new(ReaderProperties::builder().build());
-        let reader = SerializedRowGroupReader::new(
-            Arc::clone(&source),
-            meta.row_group(g),
-            meta.page_index_for_row_group(g),
-            props,
-        )
-        .ok()?;
-        match (reader.get_column_reader(leaf).ok()?, item.data_type()) {
-            (ColumnReader::FloatColumnReader(r), DataType::Float32) => {
-                parts.read(r, rows, levels)?
+    let read = Read { source: Arc::new(source.clone()), meta, leaf, groups, n: n as usize };
+    use ColumnReader as C;
+    let (values, offsets) = match item.data_type() {
+        DataType::Float32 => read.values::<_, Float32Type>(|r| {
+            if let C::FloatColumnReader(r) = r {
+                Some(r)
+            } else {
+                None
             }
-            (ColumnReader::DoubleColumnReader(r), DataType::Float64) => {
-                parts.read(r, rows, levels)?
+        })?,
+        DataType::Float64 => read.values::<_, Float64Type>(|r| {
+            if let C::DoubleColumnReader(r) = r {
+                Some(r)
+            } else {
+                None
             }
-            (ColumnReader::Int32ColumnReader(r), DataType::Int32 | DataType::UInt32) => {
-                parts.read(r, rows, levels)?
+        })?,
+        DataType::Int32 => read.values::<_, Int32Type>(|r| {
+            if let C::Int32ColumnReader(r) = r {
+                Some(r)
+            } else {
+                None
             }
-            (ColumnReader::Int64ColumnReader(r), DataType::Int64 | DataType::UInt64) => {
-                parts.read(r, rows, levels)?
+        })?,
+        DataType::UInt32 => read.values::<_, UInt32Type>(|r| {
+            if let C::Int32ColumnReader(r) = r {
+                Some(r)
+            } else {
+                None
             }
-            _ => return None,
-        }
-    }
-    let values = match item.data_type() {
-        DataType::Float32 => parts.values::<Float32Type>(),
-        DataType::Float64 => parts.values::<Float64Type>(),
-        DataType::Int32 => parts.values::<Int32Type>(),
-        DataType::UInt32 => parts.values::<UInt32Type>(),
-        DataType::Int64 => parts.values::<Int64Type>(),
-        DataType::UInt64 => parts.values::<UInt64Type>(),
+        })?,
+        DataType::Int64 => read.values::<_, Int64Type>(|r| {
+            if let C::Int64ColumnReader(r) = r {
+                Some(r)
+            } else {
+                None
+            }
+        })?,
+        DataType::UInt64 => read.values::<_, UInt64Type>(|r| {
+            if let C::Int64ColumnReader(r) = r {
+                Some(r)
+            } else {
+                None
+            }
+        })?,
         _ => return None,
     };
     let triples = FixedSizeListArray::try_new(item, n, values, None).ok()?;
-    let offsets = OffsetBuffer::new(ScalarBuffer::from(parts.offsets));
+    let offsets = OffsetBuffer::new(ScalarBuffer::from(offsets));
     let list = ListArray::try_new(outer, offsets, Arc::new(triples), None).ok()?;
     Some(Arc::new(list))
 }
 
+/// Whether the fast path may take a column declared as `file_field` and read as `want` (it can
+/// still decline when the levels say otherwise).
+pub(super) fn takes(file_field: &Field, want: &DataType) -> bool {
+    shape(file_field, want).is_some()
+}
+
 /// The outer list's element field, the inner fixed-size list's length and its item field
-/// (all as `want` has them), when `file_field` (as the file declares it) and `want` are non-nullable lists of
-/// fixed-size lists of one primitive type.
+/// (all as `want` has them), when `file_field` (as the file declares it) and `want` are
+/// non-nullable lists of fixed-size lists of one primitive type.
 fn shape(file_field: &Field, want: &DataType) -> Option<(FieldRef, i32, FieldRef)> {
     if file_field.is_nullable() {
         return None;
@@ -118,63 +132,99 @@ fn shape(file_field: &Field, want: &DataType) -> Option<(FieldRef, i32, FieldRef
     Some((Arc::clone(outer), *n, Arc::clone(item)))
 }
 
-/// The values and outer offsets of the row groups read so far.
-struct Parts {
+/// One leaf column of some row groups, to be read by the fast path.
+struct Read<'a, R> {
+    source: Arc<R>,
+    meta: &'a ParquetMetaData,
+    leaf: usize,
+    groups: &'a [usize],
     n: usize,
-    /// Each row group's values, in the physical type's layout (which is the Arrow type's).
-    buffers: Vec<Buffer>,
+}
+
+impl<R: ChunkReader + 'static> Read<'_, R> {
+    /// The values of every row group in one buffer, as Arrow type `A` (whose values have the
+    /// physical type's layout), and the outer list's offsets; `None` when the levels are not
+    /// those of non-null rows of non-null lists of exactly `n` values.
+    fn values<P: ParquetType, A: ArrowPrimitiveType>(
+        &self,
+        typed: fn(ColumnReader) -> Option<ColumnReaderImpl<P>>,
+    ) -> Option<(ArrayRef, Vec<i32>)>
+    where
+        P::T: ArrowNativeType,
+    {
+        if std::mem::size_of::<P::T>() != std::mem::size_of::<A::Native>() {
+            return None;
+        }
+        // Levels per row group, as the footer says: the values are allocated once.
+        let levels =
+            |g: usize| usize::try_from(self.meta.row_group(g).column(self.leaf).num_values());
+        let total = self.groups.iter().map(|&g| levels(g).ok()).sum::<Option<usize>>()?;
+        let mut values = Vec::<P::T>::with_capacity(total);
+        let mut offsets = Offsets { n: self.n, offsets: vec![0], count: 0 };
+        let (mut def, mut rep) = (Vec::new(), Vec::new());
+        for &g in self.groups {
+            let group = self.meta.row_group(g);
+            let rows = usize::try_from(group.num_rows()).ok()?;
+            let props = Arc::new(ReaderProperties::builder().build());
+            let page_index = self.meta.page_index_for_row_group(g);
+            let reader =
+                SerializedRowGroupReader::new(Arc::clone(&self.source), group, page_index, props)
+                    .ok()?;
+            let mut reader = typed(reader.get_column_reader(self.leaf).ok()?)?;
+            // Levels are decoded some 64 Ki at a time into buffers that stay in cache; the
+            // values go straight into the vector that becomes the Arrow buffer.
+            let batch = (1 << 16) / (levels(g).ok()? / rows.max(1) + 1) + 1;
+            offsets.offsets.reserve(rows);
+            let mut done = 0;
+            while done < rows {
+                def.clear();
+                rep.clear();
+                // (records, values, levels) read.
+                let (records, _, read) = reader
+                    .read_records(
+                        batch.min(rows - done),
+                        Some(&mut def),
+                        Some(&mut rep),
+                        &mut values,
+                    )
+                    .ok()?;
+                if records == 0 || read != def.len() || read != rep.len() {
+                    return None;
+                }
+                offsets.rows(&def, &rep)?;
+                done += records;
+            }
+        }
+        if offsets.count != values.len() {
+            return None;
+        }
+        let len = values.len();
+        let buffer = Buffer::from_vec(values);
+        Some((
+            Arc::new(PrimitiveArray::<A>::new(ScalarBuffer::new(buffer, 0, len), None)),
+            offsets.offsets,
+        ))
+    }
+}
+
+/// The outer list's offsets, built from the levels of whole rows.
+struct Offsets {
+    n: usize,
     offsets: Vec<i32>,
-    /// Values read so far (a multiple of `n` between rows).
+    /// Values so far (a multiple of `n`).
     count: usize,
 }
 
-impl Parts {
-    fn new(n: i32) -> Self {
-        Self { n: n as usize, buffers: Vec::new(), offsets: vec![0], count: 0 }
-    }
-
-    /// Reads one row group's `rows` rows, or `None` when the levels are not those of non-null
-    /// rows of non-null lists of exactly `n` values.
-    fn read<T: ParquetType>(
-        &mut self,
-        mut reader: ColumnReaderImpl<T>,
-        rows: usize,
-        levels: usize,
-    ) -> Option<()>
-    where
-        T::T: arrow::datatypes::ArrowNativeType,
-    {
-        // Levels are decoded some 64 Ki at a time into buffers that stay in cache; the values
-        // go straight into the one vector that becomes the Arrow buffer.
-        let batch = (1 << 16) / (levels / rows.max(1) + 1) + 1;
-        let mut values = Vec::<T::T>::with_capacity(levels);
-        let (mut def, mut rep) = (Vec::new(), Vec::new());
-        let before = self.count;
-        self.offsets.reserve(rows);
-        let mut done = 0;
-        while done < rows {
-            def.clear();
-            rep.clear();
-            // (records, values, levels) read.
-            let (records, _, read_levels) = reader
-                .read_records(batch.min(rows - done), Some(&mut def), Some(&mut rep), &mut values)
-                .ok()?;
-            if records == 0 || read_levels != def.len() || read_levels != rep.len() {
-                return None;
-            }
-            self.check_rows(&def, &rep)?;
-            done += records;
-        }
-        if self.count - before != values.len() {
+impl Offsets {
+    /// Adds the rows whose levels are `def` and `rep` (whole rows), or `None` when they are not
+    /// non-null rows of lists of exactly `n` non-null values.
+    fn rows(&mut self, def: &[i16], rep: &[i16]) -> Option<()> {
+        if rep.first().is_some_and(|&r| r != 0) {
             return None;
         }
-        self.buffers.push(Buffer::from_vec(values));
-        Some(())
-    }
-
-    /// Adds the rows whose levels are `def` and `rep` (whole rows) to the offsets, or `None` when
-    /// they are not non-null rows of lists of exactly `n` non-null values.
-    fn check_rows(&mut self, def: &[i16], rep: &[i16]) -> Option<()> {
+        if self.n == 3 && rep.len().is_multiple_of(3) && def.iter().all(|&d| d == 2) {
+            return self.full_rows_of_triples(rep);
+        }
         let (n, len) = (self.n, rep.len());
         let mut i = 0;
         while i < len {
@@ -205,27 +255,33 @@ impl Parts {
         Some(())
     }
 
+    /// [`Self::rows`] for triples when no row is empty (every definition level is 2): each
+    /// triple's levels are `[0 or 1, 2, 2]`, and a 0 starts a row. Branch-free checks, so that
+    /// this pass costs little beside decoding.
+    fn full_rows_of_triples(&mut self, rep: &[i16]) -> Option<()> {
+        let (triples, _) = rep.as_chunks::<3>();
+        let mut ok = true;
+        let mut start = 0;
+        for (t, &[first, second, third]) in triples.iter().enumerate() {
+            ok &= (first == 0 || first == 1) & (second == 2) & (third == 2);
+            if first == 0 && t > start {
+                self.close_row(3 * (t - start))?;
+                start = t;
+            }
+        }
+        if !ok {
+            return None;
+        }
+        if !triples.is_empty() {
+            self.close_row(3 * (triples.len() - start))?;
+        }
+        Some(())
+    }
+
     fn close_row(&mut self, k: usize) -> Option<()> {
         self.count += k;
         self.offsets.push(i32::try_from(self.count / self.n).ok()?);
         Some(())
-    }
-
-    /// The values of every row group as one array (no copy for one row group).
-    fn values<A: ArrowPrimitiveType>(&self) -> ArrayRef {
-        let buffer = match self.buffers.as_slice() {
-            [one] => one.clone(),
-            parts => {
-                // Arrow's mutable buffer is aligned for every primitive type.
-                let mut bytes = MutableBuffer::with_capacity(parts.iter().map(|b| b.len()).sum());
-                for b in parts {
-                    bytes.extend_from_slice(b.as_slice());
-                }
-                bytes.into()
-            }
-        };
-        let len = buffer.len() / std::mem::size_of::<A::Native>();
-        Arc::new(PrimitiveArray::<A>::new(ScalarBuffer::new(buffer, 0, len), None))
     }
 }
 
