@@ -9,5 +9,6 @@
 //!   self-attention block.
 //! - [`sim`]: `pick_sim`, its tasks, scripted expert and closed-loop runs.
 
+pub mod model;
 pub mod nn;
 pub mod sim;

@@ -17,6 +17,7 @@ use candle_core::{Result, Tensor, Var, D};
 use train::Init;
 
 /// Layer normalization over the last axis with a learned gain and bias.
+#[derive(Clone)]
 pub struct LayerNorm {
     pub gain: Var,
     pub bias: Var,
@@ -50,6 +51,7 @@ pub struct State {
 }
 
 /// One layer-normalized LSTM cell.
+#[derive(Clone)]
 pub struct LstmCell {
     pub input: usize,
     pub hidden: usize,

@@ -1,0 +1,3 @@
+//! The visuomotor models: the motor network ([`motor`]); the VAE-GAN follows.
+
+pub mod motor;
