@@ -1,3 +1,4 @@
-//! The visuomotor models: the motor network ([`motor`]); the VAE-GAN follows.
+//! The visuomotor models: the motor network ([`motor`]) and the VAE-GAN ([`vaegan`]).
 
 pub mod motor;
+pub mod vaegan;

@@ -1,0 +1,142 @@
+//! The layers the three networks are made of: convolutions (plain or transposed) and linear
+//! maps, each optionally spectrally normalized, and batch norm fused with the activation.
+
+use candle_core::{Result, Tensor, Var};
+use conv3d::{conv2d, conv_transpose2d, Conv2dConfig, ConvTranspose2dConfig};
+use train::batchnorm::{bn_forward, Activation, BatchNorm, BatchNormInit};
+use train::{Init, Mode};
+
+use crate::nn::spectral::SpectralNorm;
+
+/// What a layer computes before its bias.
+#[derive(Clone, Copy, Debug)]
+pub enum Op {
+    Conv(Conv2dConfig),
+    Deconv(ConvTranspose2dConfig),
+    /// `x (N, in) · Wᵀ` with W (out, in).
+    Linear,
+}
+
+/// A layer's weight and bias, its spectral normalization when the variant has one, and its
+/// batch norm (which replaces the bias) when it has one.
+pub struct Layer {
+    pub name: String,
+    pub op: Op,
+    pub weight: Var,
+    pub bias: Option<Var>,
+    pub sn: Option<SpectralNorm>,
+    pub bn: Option<BatchNorm>,
+    pub act: Activation,
+}
+
+/// How a pass runs: batch-norm mode, and whether spectral normalization takes its power step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Pass {
+    pub mode: Mode,
+}
+
+impl Pass {
+    pub const TRAIN: Pass = Pass { mode: Mode::Train };
+    pub const EVAL: Pass = Pass { mode: Mode::Eval };
+}
+
+/// Builds layers of one network with seeded weights (N(0, 0.02²), the DCGAN convention).
+pub struct Builder<'a, 'd> {
+    pub init: &'a mut Init<'d>,
+    pub net: &'static str,
+    pub spectral: bool,
+}
+
+impl Builder<'_, '_> {
+    /// A k×k convolution `cin → cout` (`Op::Conv`), transposed (`Op::Deconv`: weight
+    /// (cin, cout, k, k)) or linear (`k` ignored), with batch norm when `bn`.
+    pub fn layer(
+        &mut self,
+        name: &str,
+        op: Op,
+        (cin, cout, k): (usize, usize, usize),
+        bn: bool,
+        act: Activation,
+    ) -> Result<Layer> {
+        let full = format!("{}.{name}", self.net);
+        let shape: Vec<usize> = match op {
+            Op::Conv(_) => vec![cout, cin, k, k],
+            Op::Deconv(_) => vec![cin, cout, k, k],
+            Op::Linear => vec![cout, cin],
+        };
+        let weight = self.init.normal(&format!("{full}.weight"), &shape, 0.0, 0.02)?;
+        let (bias, bn) = if bn {
+            (None, Some(self.init.batch_norm(&format!("{full}.bn"), cout)?.1))
+        } else {
+            (Some(self.init.constant(&format!("{full}.bias"), &[cout], 0.0)?), None)
+        };
+        let sn = if self.spectral {
+            // The power iteration's start, seeded by the layer's name. For a transposed
+            // convolution the normalized matrix is (cin, cout·k·k), as PyTorch's spectral_norm
+            // sees a ConvTranspose2d weight.
+            let rows = shape[0];
+            let u0 = train::rng::normal(
+                &mut train::rng::stream(self.init.seed, &format!("sn/{full}"), 0),
+                rows,
+                0.0,
+                1.0,
+            );
+            Some(SpectralNorm::new(&Tensor::from_vec(u0, rows, self.init.device)?)?)
+        } else {
+            None
+        };
+        Ok(Layer { name: full, op, weight, bias, sn, bn, act })
+    }
+}
+
+impl Layer {
+    /// The weight the layer applies: divided by its spectral norm estimate (one power step in
+    /// training, none in evaluation) when it has one.
+    pub fn effective_weight(&mut self, pass: Pass) -> Result<Tensor> {
+        let w = self.weight.as_tensor();
+        match (&mut self.sn, pass.mode) {
+            (Some(sn), Mode::Train) => sn.step(w),
+            (Some(sn), Mode::Eval) => sn.apply(w),
+            (None, _) => Ok(w.clone()),
+        }
+    }
+
+    pub fn forward(&mut self, x: &Tensor, pass: Pass) -> Result<Tensor> {
+        let w = self.effective_weight(pass)?;
+        let h = match &self.op {
+            Op::Conv(c) => conv2d(x, &w, c)?,
+            Op::Deconv(c) => conv_transpose2d(x, &w, c)?,
+            Op::Linear => x.matmul(&w.t()?)?,
+        };
+        if let Some(bn) = &mut self.bn {
+            if matches!(self.op, Op::Linear) {
+                // Batch norm over features: (N, C) as (N, C, 1, 1).
+                let (n, c) = h.dims2()?;
+                return bn_forward(bn, &h.reshape((n, c, 1, 1))?, self.act, pass.mode, false)?
+                    .reshape((n, c));
+            }
+            return bn_forward(bn, &h, self.act, pass.mode, false);
+        }
+        let h = match (&self.bias, &self.op) {
+            (Some(b), Op::Linear) => h.broadcast_add(b.as_tensor())?,
+            (Some(b), _) => h.broadcast_add(&b.as_tensor().reshape((1, b.dims()[0], 1, 1))?)?,
+            (None, _) => h,
+        };
+        self.act.apply_tensor(&h)
+    }
+}
+
+/// A 3×3 convolution keeping the size, with stride `s` (padding 1).
+pub fn conv3(s: usize) -> Op {
+    Op::Conv(Conv2dConfig { stride: [s; 2], padding: [1; 2], dilation: [1; 2] })
+}
+
+/// A 4×4 convolution halving the size (stride 2, padding 1).
+pub fn conv4_down() -> Op {
+    Op::Conv(Conv2dConfig { stride: [2; 2], padding: [1; 2], dilation: [1; 2] })
+}
+
+/// A 2×2 transposed convolution doubling the size (stride 2).
+pub fn deconv2_up() -> Op {
+    Op::Deconv(ConvTranspose2dConfig { stride: [2; 2], ..Default::default() })
+}
