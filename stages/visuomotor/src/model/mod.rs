@@ -1,4 +1,5 @@
 //! The visuomotor models: the motor network ([`motor`]) and the VAE-GAN ([`vaegan`]).
 
 pub mod motor;
+pub mod penalty;
 pub mod vaegan;
