@@ -5,32 +5,29 @@
 //! One training step on a batch (frames x, teacher-masked frames m, command one-hots c, object
 //! and colour classes):
 //!
-//! - **D step.** Real m (masked head) and x (full head) are classified into their true object and
-//!   colour classes (1…), the reconstructions G(E(x)) and prior samples G(z ~ N(0, I)) as class
-//!   0 (fake). `acgan`: cross-entropies. Hinge variants (`sngan`, `sagan`): the hinge on the
-//!   realness score `logsumexp(logits[1..]) − logits[0]` (`relu(1 − s)` real, `relu(1 + s)`
-//!   fake) plus the class cross-entropy of real frames over the real classes.
+//! - **D step.** Real m (masked head) and x (full head) against the reconstructions G(E(x))
+//!   and prior samples G(z ~ N(0, I)), by the variant's objective ([`objective`]).
 //! - **E/G step.** `λ_kl·KL(q(z|x) ‖ N(0, I))` (per latent, averaged) + `MSE(G_masked, m)` +
 //!   `λ_cycle·MSE(G(E(G_full)), G.detach())` (re-encode the generated full frame, regenerate,
-//!   match) + `λ_adv·` the adversarial term (reconstructions and prior samples classified as
-//!   their true classes; hinge variants: `−s` plus the class term) + `λ_fm·` feature matching
-//!   (the squared difference of the batch means of D's trunk features, real against
-//!   reconstructed full frames).
+//!   match) + `λ_adv·` the variant's generator term on reconstructions and prior samples + `λ_fm·`
+//!   feature matching (the squared difference of the batch means of D's trunk features, real
+//!   against reconstructed full frames).
 //!
 //! Adam with β₁ 0.9 (β₂ 0.999); lr 1e-4 for both, except `sagan`'s TTUR (D 4e-4, G 1e-4).
 //! Spectral norm: D for `sngan`, D and G for `sagan`; `sagan` adds self-attention at S/4 in
-//! both. The variants with gradient penalties (`wgan_gp`, `dragan`, `cramer`) and `fisher`
-//! are named but refused for now (see [`VaeGanConfig::check`]).
+//! both. The penalty variants (`wgan_gp`, `dragan`, `cramer`) estimate ‖∇D‖ by first-order
+//! finite differences ([`crate::model::penalty`]): candle has no second-order gradients.
 
 pub mod layers;
 pub mod nets;
+pub mod objective;
 
 use candle_core::{DType, Device, Result, Tensor, Var};
-use candle_nn::loss::cross_entropy;
 use train::{Adam, AdamConfig, Init};
 
 use layers::Pass;
-use nets::{realness, Discriminator, Encoder, Generator, Judgement};
+use nets::{Discriminator, Encoder, Generator};
+use objective::HeadBatch;
 
 /// The GAN variant of the VAE-GAN (parameter `gan`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -137,12 +134,7 @@ impl VaeGanConfig {
                 self.ch(32)
             ));
         }
-        match self.gan {
-            Gan::Acgan | Gan::Sngan | Gan::Sagan => Ok(()),
-            other => {
-                Err(format!("gan `{}` is not built yet: acgan, sngan and sagan are", other.name()))
-            }
-        }
+        Ok(())
     }
 }
 
@@ -178,6 +170,8 @@ pub struct VaeGan {
     pub opt_d: Adam,
     /// Steps done (the index of the next step's random streams).
     pub step: u64,
+    /// The Fisher GAN's Lagrange multiplier λ, per head (0 for the other variants).
+    pub fisher_lambda: [f64; 2],
 }
 
 impl VaeGan {
@@ -192,7 +186,17 @@ impl VaeGan {
         let adam = |lr| AdamConfig { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 };
         let opt_eg = Adam::new(eg.vars, adam(lr_g))?;
         let opt_d = Adam::new(d.vars, adam(lr_d))?;
-        Ok(Self { config, seed, encoder, generator, discriminator, opt_eg, opt_d, step: 0 })
+        Ok(Self {
+            config,
+            seed,
+            encoder,
+            generator,
+            discriminator,
+            opt_eg,
+            opt_d,
+            step: 0,
+            fisher_lambda: [0.0; 2],
+        })
     }
 
     /// Standard normal draws (n, latent) from the stream `(name, step)`.
@@ -232,19 +236,36 @@ impl VaeGan {
         let (pri_m, pri_f) = Self::split(&sampled)?;
 
         // D step, on detached fakes.
-        let hinge = self.config.gan.hinge();
+        let gan = self.config.gan;
+        let mut rng = train::rng::stream(self.seed, "vaegan/penalty", self.step);
         let mut d_loss = Tensor::zeros((), b.frames.dtype(), b.frames.device())?;
-        for (head, real, fakes) in
-            [(0, &b.masked, [&rec_m, &pri_m]), (1, &b.frames, [&rec_f, &pri_f])]
-        {
-            let r = self.discriminator.forward(real, head, pass)?;
-            d_loss = (d_loss + real_term(&r, b, hinge)?)?;
-            for fake in fakes {
-                let f = self.discriminator.forward(&fake.detach(), head, pass)?;
-                d_loss = (d_loss + (fake_term(&f, hinge)? * 0.5)?)?;
-            }
+        let mut gaps = [0.0; 2];
+        let detached = [[rec_m.detach(), pri_m.detach()], [rec_f.detach(), pri_f.detach()]];
+        for (head, real) in [(0, &b.masked), (1, &b.frames)] {
+            let hb = HeadBatch {
+                head,
+                real,
+                reconstructed: &detached[head][0],
+                sampled: &detached[head][1],
+            };
+            let lambda = self.fisher_lambda[head];
+            let (loss, gap) = objective::discriminator_loss(
+                gan,
+                &mut self.discriminator,
+                &hb,
+                b,
+                lambda,
+                &mut rng,
+            )?;
+            d_loss = (d_loss + loss)?;
+            gaps[head] = gap;
         }
         self.opt_d.step(&d_loss.backward()?)?;
+        if gan == Gan::Fisher {
+            for (lambda, gap) in self.fisher_lambda.iter_mut().zip(gaps) {
+                *lambda -= objective::FISHER_RHO * gap;
+            }
+        }
 
         // E/G step.
         let c = self.config;
@@ -255,15 +276,23 @@ impl VaeGan {
         let cycle = mse(&again, &out.detach())?;
         let mut adv = Tensor::zeros((), b.frames.dtype(), b.frames.device())?;
         let mut fm = Tensor::zeros((), b.frames.dtype(), b.frames.device())?;
-        for (head, fakes, real) in
+        for (head, [rec, pri], real) in
             [(0, [&rec_m, &pri_m], &b.masked), (1, [&rec_f, &pri_f], &b.frames)]
         {
-            for (i, fake) in fakes.into_iter().enumerate() {
-                let f = self.discriminator.forward(fake, head, pass)?;
-                adv = (adv + (generator_term(&f, b, hinge)? * 0.5)?)?;
+            for (i, (fake, other)) in [(rec, pri), (pri, rec)].into_iter().enumerate() {
+                let (loss, j) = objective::generator_loss(
+                    gan,
+                    &mut self.discriminator,
+                    head,
+                    fake,
+                    other,
+                    real,
+                    b,
+                )?;
+                adv = (adv + (loss * 0.5)?)?;
                 if head == 1 && i == 0 {
                     let r = self.discriminator.forward(real, head, pass)?;
-                    fm = feature_matching(&r.features.detach(), &f.features)?;
+                    fm = feature_matching(&r.features.detach(), &j.features)?;
                 }
             }
         }
@@ -305,47 +334,6 @@ pub fn mse(a: &Tensor, b: &Tensor) -> Result<Tensor> {
 /// Squared difference of the batch means of two feature maps, averaged over features.
 pub fn feature_matching(real: &Tensor, fake: &Tensor) -> Result<Tensor> {
     (real.mean(0)? - fake.mean(0)?)?.sqr()?.mean_all()
-}
-
-/// The classes shifted past the fake class 0.
-fn shifted(classes: &Tensor) -> Result<Tensor> {
-    (classes.to_dtype(DType::F32)? + 1.0)?.to_dtype(DType::U32)
-}
-
-/// The class cross-entropy over the real classes only (logits[1..] against classes from 0).
-fn real_classes(j: &Judgement, b: &Batch) -> Result<Tensor> {
-    let tail = |t: &Tensor| t.narrow(1, 1, t.dim(1)? - 1);
-    cross_entropy(&tail(&j.objects)?, &b.objects)? + cross_entropy(&tail(&j.colours)?, &b.colours)?
-}
-
-fn real_term(j: &Judgement, b: &Batch, hinge: bool) -> Result<Tensor> {
-    if hinge {
-        let s = (realness(&j.objects)? + realness(&j.colours)?)?;
-        s.affine(-1.0, 1.0)?.relu()?.mean_all()? + real_classes(j, b)?
-    } else {
-        cross_entropy(&j.objects, &shifted(&b.objects)?)?
-            + cross_entropy(&j.colours, &shifted(&b.colours)?)?
-    }
-}
-
-fn fake_term(j: &Judgement, hinge: bool) -> Result<Tensor> {
-    if hinge {
-        let s = (realness(&j.objects)? + realness(&j.colours)?)?;
-        (s + 1.0)?.relu()?.mean_all()
-    } else {
-        let n = j.objects.dim(0)?;
-        let zero = Tensor::zeros(n, DType::U32, j.objects.device())?;
-        cross_entropy(&j.objects, &zero)? + cross_entropy(&j.colours, &zero)?
-    }
-}
-
-fn generator_term(j: &Judgement, b: &Batch, hinge: bool) -> Result<Tensor> {
-    if hinge {
-        let s = (realness(&j.objects)? + realness(&j.colours)?)?;
-        s.mean_all()?.neg()? + real_classes(j, b)?
-    } else {
-        real_term(j, b, false)
-    }
 }
 
 #[cfg(test)]

@@ -1,3 +1,4 @@
+use super::nets::realness;
 use super::*;
 
 fn values(shape: &[usize], seed: u64) -> Tensor {
@@ -63,15 +64,14 @@ fn the_spec_networks_have_the_documented_shapes() {
 }
 
 #[test]
-fn each_variant_has_its_parts_and_unbuilt_ones_are_refused() {
+fn each_variant_has_its_parts_and_bad_sizes_are_refused() {
     let dev = Device::Cpu;
     let count = |g| VaeGan::new(tiny(g), 1, &dev).unwrap().vars().len();
     // sagan = acgan + two attention blocks of 7 variables each; sngan adds no variables.
     assert_eq!(count(Gan::Sagan), count(Gan::Acgan) + 14);
     assert_eq!(count(Gan::Sngan), count(Gan::Acgan));
     for g in [Gan::WganGp, Gan::Dragan, Gan::Cramer, Gan::Fisher] {
-        let e = tiny(g).check().unwrap_err();
-        assert!(e.contains(g.name()) && e.contains("not built yet"), "{e}");
+        assert_eq!(count(g), count(Gan::Acgan), "{g:?}");
     }
     let narrow = VaeGanConfig::spec(Gan::Sagan, 0.125).check().unwrap_err();
     assert!(narrow.contains("width ≥ 0.25"), "{narrow}");
@@ -111,8 +111,10 @@ fn kl_realness_and_feature_matching_match_their_formulas() {
 }
 
 #[test]
-fn training_lowers_the_reconstruction_error_for_every_built_variant() {
-    for gan in [Gan::Acgan, Gan::Sngan, Gan::Sagan] {
+fn training_lowers_the_reconstruction_error_for_every_variant() {
+    for gan in
+        [Gan::Acgan, Gan::Sngan, Gan::Sagan, Gan::WganGp, Gan::Dragan, Gan::Cramer, Gan::Fisher]
+    {
         let c = tiny(gan);
         let mut m = VaeGan::new(c, 3, &Device::Cpu).unwrap();
         // A faster rate than the spec's 1e-4, so that 40 steps show the descent.
