@@ -1,5 +1,6 @@
 //! The visuomotor models: the motor network ([`motor`]) and the VAE-GAN ([`vaegan`]).
 
+pub mod bilstm;
 pub mod motor;
 pub mod penalty;
 pub mod vaegan;
