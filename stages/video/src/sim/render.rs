@@ -27,9 +27,11 @@ const FOREARM_WIDTH: f32 = 0.055;
 const JOINT_RADIUS: f32 = 0.045;
 
 /// How a shape is painted.
-#[derive(Clone, Copy)]
-enum Paint {
+#[derive(Clone, Copy, Debug)]
+pub enum Paint {
     Solid(Rgb),
+    /// Darkens what is already there to this fraction of its brightness (a shadow).
+    Darken(f32),
     /// Stripes of `a` and `b`: stripe index `⌊(p − origin)·dir⌋` (pixel units; `dir` already
     /// divided by the stripe width), even → `a`.
     Stripes {
@@ -45,6 +47,9 @@ impl Paint {
     fn at(&self, u: f32, v: f32) -> Rgb {
         match *self {
             Paint::Solid(c) => c,
+            Paint::Darken(_) => {
+                unreachable!("a shadow has no color of its own: this is a bug in video")
+            }
             Paint::Stripes { a, b, origin, dir } => {
                 let s = (u - origin[0]) * dir[0] + (v - origin[1]) * dir[1];
                 if (s.floor() as i64) & 1 == 0 {
@@ -71,9 +76,14 @@ impl Canvas {
         Self { n, scale: n as f32 / (2.0 * TABLE_HALF), rgb: vec![0; n * n * 3] }
     }
 
+    /// Pixels per metre.
+    pub fn scale(&self) -> f32 {
+        self.scale
+    }
+
     /// Pixel coordinates (column, row; pixel centers at integers) of a table point.
     #[inline]
-    fn px(&self, p: [f32; 2]) -> [f32; 2] {
+    pub fn px(&self, p: [f32; 2]) -> [f32; 2] {
         [(p[0] + TABLE_HALF) * self.scale - 0.5, (TABLE_HALF - p[1]) * self.scale - 0.5]
     }
 
@@ -91,7 +101,12 @@ impl Canvas {
                     px.copy_from_slice(c);
                 }
             }
-            _ => {
+            Paint::Darken(f) => {
+                for px in line[lo * 3..hi * 3].iter_mut() {
+                    *px = (*px as f32 * f).round() as u8;
+                }
+            }
+            Paint::Stripes { .. } => {
                 for (j, px) in (lo..hi).zip(line[lo * 3..hi * 3].chunks_exact_mut(3)) {
                     px.copy_from_slice(&paint.at(j as f32, row as f32));
                 }
@@ -107,7 +122,7 @@ impl Canvas {
     }
 
     /// Fills a disc (table frame).
-    fn disc(&mut self, c: [f32; 2], r: f32, paint: &Paint) {
+    pub fn disc(&mut self, c: [f32; 2], r: f32, paint: &Paint) {
         let [cu, cv] = self.px(c);
         let r = r * self.scale;
         for row in self.rows(cv - r, cv + r) {
@@ -118,7 +133,7 @@ impl Canvas {
     }
 
     /// Fills a convex polygon (table frame, either orientation).
-    fn polygon(&mut self, pts: &[[f32; 2]], paint: &Paint) {
+    pub fn polygon(&mut self, pts: &[[f32; 2]], paint: &Paint) {
         let mut q = [[0.0f32; 2]; 8];
         let k = pts.len().min(8);
         for (d, p) in q.iter_mut().zip(pts) {
@@ -152,7 +167,7 @@ impl Canvas {
     }
 
     /// Fills a capsule: the segment `a`–`b` thickened to `width`.
-    fn capsule(&mut self, a: [f32; 2], b: [f32; 2], width: f32, paint: &Paint) {
+    pub fn capsule(&mut self, a: [f32; 2], b: [f32; 2], width: f32, paint: &Paint) {
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let len = (dx * dx + dy * dy).sqrt().max(1e-6);
         let (nx, ny) = (-dy / len * width / 2.0, dx / len * width / 2.0);
@@ -228,17 +243,33 @@ impl Renderer {
         z: f32,
         noise: &mut ChaCha8Rng,
     ) -> Vec<u8> {
-        self.canvas.rgb.copy_from_slice(&self.background);
+        self.clear();
         for (o, pose) in objects.iter().zip(poses) {
             self.object(o, *pose);
         }
         self.arm(pusher, z);
+        self.finish(noise)
+    }
+
+    /// Starts a frame drawn piece by piece (pick_sim's): the table alone.
+    pub fn clear(&mut self) {
+        self.canvas.rgb.copy_from_slice(&self.background);
+    }
+
+    /// The hi-res canvas of the frame being drawn.
+    pub fn canvas(&mut self) -> &mut Canvas {
+        &mut self.canvas
+    }
+
+    /// Ends a frame: the downsampled, noisy image (`resolution²·3` bytes).
+    pub fn finish(&mut self, noise: &mut ChaCha8Rng) -> Vec<u8> {
         let mut image = self.downsample();
         add_noise(&mut image, self.noise, noise);
         image
     }
 
-    fn object(&mut self, o: &ObjectSpec, [x, y, a]: Pose3) {
+    /// Draws an object at `pose` as push_sim does (its parts in its color or stripes).
+    pub fn object(&mut self, o: &ObjectSpec, [x, y, a]: Pose3) {
         let (c, s) = (libm::cosf(a), libm::sinf(a));
         let to_world = |p: [f32; 2]| [x + c * p[0] - s * p[1], y + s * p[0] + c * p[1]];
         let paint = match o.texture {

@@ -21,6 +21,7 @@ pub type Pose3 = [f32; 3];
 /// One object in the world.
 struct Body {
     handle: RigidBodyHandle,
+    collider: ColliderHandle,
     /// The convex parts as parry shapes with their body-frame poses (for queries).
     parts: Vec<(Pose, SharedShape)>,
     /// Speed lost per physics step to table friction (m/s).
@@ -87,13 +88,13 @@ impl World {
                 .density(o.density)
                 .friction(o.friction)
                 .restitution(0.0);
-            let (handle, _) = world.insert(rb, collider);
+            let (handle, collider) = world.insert(rb, collider);
             // For a uniform pressure over a disc of the object's reach R, the friction torque
             // is μ·m·g·(2/3)R; the shapes are compact enough for that estimate.
             let r_eff = 2.0 / 3.0 * o.reach();
             let dv = o.table_friction * G * dt;
             let dw = dv * r_eff / r_gyr2.max(1e-9);
-            bodies.push(Body { handle, parts, dv, dw });
+            bodies.push(Body { handle, collider, parts, dv, dw });
         }
         let rb = RigidBodyBuilder::kinematic_position_based()
             .translation(Vector::new(pusher[0], pusher[1]));
@@ -163,7 +164,7 @@ impl World {
     pub fn disc_is_free(&self, at: [f32; 2], radius: f32, margin: f32) -> bool {
         let disc = parry::shape::Ball::new(radius + margin);
         let pos = Pose::translation(at[0], at[1]);
-        (0..self.len()).all(|i| {
+        (0..self.len()).filter(|&i| self.on_table(i)).all(|i| {
             self.world_parts(i).all(|(p, s)| {
                 !parry::query::intersection_test(&pos, &disc, &p, s.as_ref())
                     .map(|r| r.intersecting)
@@ -202,7 +203,7 @@ impl World {
                 parry::query::distance(p1, s1, p2, s2).map(|d| d.distance <= gap).unwrap_or(true)
             };
         let pusher = Pose::translation(self.pusher()[0], self.pusher()[1]);
-        for i in 0..n {
+        for i in (0..n).filter(|&i| self.on_table(i)) {
             for (p, s) in self.world_parts(i) {
                 let hit_pusher = self.pusher_enabled()
                     && near(&p, s.as_ref(), &pusher, self.pusher_shape.as_ref());
@@ -211,7 +212,7 @@ impl World {
                 if hit_pusher || hit_wall {
                     touched[i] = true;
                 }
-                for j in i + 1..n {
+                for j in (i + 1..n).filter(|&j| self.on_table(j)) {
                     if self.world_parts(j).any(|(q, t)| near(&p, s.as_ref(), &q, t.as_ref())) {
                         touched[i] = true;
                         touched[j] = true;
@@ -240,7 +241,7 @@ impl World {
             };
         let pusher = Pose::translation(self.pusher()[0], self.pusher()[1]);
         let mut worst = [0.0f32; 3];
-        for i in 0..self.len() {
+        for i in (0..self.len()).filter(|&i| self.on_table(i)) {
             for (p, s) in self.world_parts(i) {
                 if self.pusher_enabled() {
                     let d = depth(&p, s.as_ref(), &pusher, self.pusher_shape.as_ref());
@@ -249,7 +250,7 @@ impl World {
                 for (wp, ws) in &self.walls {
                     worst[1] = worst[1].max(depth(&p, s.as_ref(), wp, ws.as_ref()));
                 }
-                for j in i + 1..self.len() {
+                for j in (i + 1..self.len()).filter(|&j| self.on_table(j)) {
                     for (q, t) in self.world_parts(j) {
                         worst[2] = worst[2].max(depth(&p, s.as_ref(), &q, t.as_ref()));
                     }
@@ -257,5 +258,58 @@ impl World {
             }
         }
         worst
+    }
+
+    /// Whether object `i` lies on the table (it collides); objects are on the table unless
+    /// [`World::lift`] took them off (pick_sim's gripper).
+    pub fn on_table(&self, i: usize) -> bool {
+        self.world.colliders[self.bodies[i].collider].is_enabled()
+    }
+
+    /// Takes object `i` off the table: it stops colliding and stays where [`World::carry`]
+    /// puts it (the gripper of pick_sim holds it).
+    pub fn lift(&mut self, i: usize) {
+        let b = &self.bodies[i];
+        self.world.colliders[b.collider].set_enabled(false);
+        let body = &mut self.world.bodies[b.handle];
+        body.set_linvel(Vector::ZERO, false);
+        body.set_angvel(0.0, false);
+    }
+
+    /// Moves a lifted object to `pose` (it does not collide on the way).
+    pub fn carry(&mut self, i: usize, [x, y, a]: Pose3) {
+        let body = &mut self.world.bodies[self.bodies[i].handle];
+        body.set_position(Pose::new(Vector::new(x, y), a), false);
+        body.set_linvel(Vector::ZERO, false);
+        body.set_angvel(0.0, false);
+    }
+
+    /// Puts a lifted object back on the table where it is, moving with `velocity` (linear
+    /// m/s and angular rad/s), from where table friction stops it.
+    pub fn place(&mut self, i: usize, velocity: [f32; 3]) {
+        let b = &self.bodies[i];
+        self.world.colliders[b.collider].set_enabled(true);
+        let body = &mut self.world.bodies[b.handle];
+        body.set_linvel(Vector::new(velocity[0], velocity[1]), true);
+        body.set_angvel(velocity[2], true);
+    }
+
+    /// Whether object `i` at `pose` would stay `margin` clear of every other object on the
+    /// table and of the walls.
+    pub fn fits(&self, i: usize, [x, y, a]: Pose3, margin: f32) -> bool {
+        let pos = Pose::new(Vector::new(x, y), a);
+        let apart =
+            |p1: &Pose, s1: &dyn parry::shape::Shape, p2: &Pose, s2: &dyn parry::shape::Shape| {
+                parry::query::distance(p1, s1, p2, s2).map(|d| d.distance > margin).unwrap_or(false)
+            };
+        self.bodies[i].parts.iter().all(|(local, s)| {
+            let p = pos * *local;
+            let clear_walls =
+                self.walls.iter().all(|(wp, ws)| apart(&p, s.as_ref(), wp, ws.as_ref()));
+            clear_walls
+                && (0..self.len()).filter(|&j| j != i && self.on_table(j)).all(|j| {
+                    self.world_parts(j).all(|(q, t)| apart(&p, s.as_ref(), &q, t.as_ref()))
+                })
+        })
     }
 }
