@@ -1,10 +1,10 @@
 //! The stage kinds, one per file, grouped in one folder per model family (`gan/`,
-//! `geometry/`, `video/`), and the registry that lists them. What several families use stays at
-//! the top: the artifact tables (`artifacts/`), the evaluation kinds (`histogram`, `summary`,
-//! `compare`, with `series`, `figure` and `fonts`), the training kinds' engine side (`training`)
-//! and the test kinds. A family never imports another family's stage files for shared
-//! machinery; the domain code lives in the crates beside this one (`geometry`, `grasp`,
-//! `train`, `gan`, `video`).
+//! `geometry/`, `video/`, `visuomotor/`), and the registry that lists them. What several
+//! families use stays at the top: the artifact tables (`artifacts/`), the evaluation kinds
+//! (`histogram`, `summary`, `compare`, with `series`, `figure` and `fonts`), the training kinds'
+//! engine side (`training`) and the test kinds. A family never imports another family's stage
+//! files for shared machinery; the domain code lives in the crates beside this one (`geometry`,
+//! `grasp`, `train`, `gan`, `video`, `visuomotor`).
 
 pub mod artifacts;
 pub mod compare;
@@ -18,6 +18,7 @@ pub mod summary;
 pub mod training;
 pub mod training_curves;
 pub mod video;
+pub mod visuomotor;
 
 use engine::Registry;
 
@@ -45,6 +46,7 @@ pub fn registry() -> Registry {
     r.register::<video::train_video_gan::TrainVideoGan>();
     r.register::<video::video_figures::VideoFigures>();
     r.register::<video::video_metrics::VideoMetrics>();
+    r.register::<visuomotor::pick_sim::PickSim>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
     r

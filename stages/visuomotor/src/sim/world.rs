@@ -147,9 +147,8 @@ impl PickWorld {
     /// Moves the arm to `target` over one frame (see the module's rules).
     pub fn step(&mut self, target: &Joints) {
         let mut to = arm::clamp(target);
-        for k in 0..5 {
-            let d = (to[k] - self.joints[k]).clamp(-MAX_TURN, MAX_TURN);
-            to[k] = self.joints[k] + d;
+        for (v, now) in to.iter_mut().zip(self.joints).take(5) {
+            *v = now + (*v - now).clamp(-MAX_TURN, MAX_TURN);
         }
         to[5] = self.joints[5] + (to[5] - self.joints[5]).clamp(-MAX_LIFT, MAX_LIFT);
         let from = self.joints;
