@@ -145,7 +145,7 @@ pub fn demo(config: &DemoConfig, seed: u64, spec: DemoSpec) -> Demo {
             config.distractors,
             &mut key.stream(Purpose::Scene),
         );
-        let disturbed = key.stream(Purpose::Disturbance).random::<f32>() < config.disturbed;
+        let disturbed = key.stream(Purpose::Condition).random::<f32>() < config.disturbed;
         let condition = if disturbed { Condition::Physical } else { Condition::Benign };
         let mut expert = Expert::new(scene.task, key.stream(Purpose::Expert));
         let outcome = run_episode(&scene, &key, &run_config(config, condition), &mut expert);

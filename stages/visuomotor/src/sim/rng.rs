@@ -15,7 +15,9 @@ pub enum Purpose {
     Expert,
     /// The sensor noise of every frame.
     Noise,
-    /// Whether a demonstration is disturbed, and how a disturbance acts.
+    /// Whether a demonstration is disturbed.
+    Condition,
+    /// How a disturbance acts.
     Disturbance,
 }
 
@@ -25,6 +27,7 @@ impl Purpose {
             Purpose::Scene => "scene",
             Purpose::Expert => "expert",
             Purpose::Noise => "noise",
+            Purpose::Condition => "condition",
             Purpose::Disturbance => "disturbance",
         }
     }
