@@ -47,6 +47,7 @@ pub fn registry() -> Registry {
     r.register::<video::video_figures::VideoFigures>();
     r.register::<video::video_metrics::VideoMetrics>();
     r.register::<visuomotor::pick_sim::PickSim>();
+    r.register::<visuomotor::train_vaegan::TrainVaeGan>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
     r

@@ -18,6 +18,8 @@
 //! both. The penalty variants (`wgan_gp`, `dragan`, `cramer`) estimate ‖∇D‖ by first-order
 //! finite differences ([`crate::model::penalty`]): candle has no second-order gradients.
 
+pub mod checkpoint;
+pub mod data;
 pub mod layers;
 pub mod nets;
 pub mod objective;

@@ -64,6 +64,19 @@ impl Encoder {
         Ok(Self { layers, map, mu, log_sigma })
     }
 
+    /// Every layer (for the checkpoint's buffers).
+    pub fn layers(&self) -> Vec<&Layer> {
+        let mut all: Vec<&Layer> = self.layers.iter().collect();
+        all.extend([&self.map, &self.mu, &self.log_sigma]);
+        all
+    }
+
+    pub fn layers_mut(&mut self) -> Vec<&mut Layer> {
+        let mut all: Vec<&mut Layer> = self.layers.iter_mut().collect();
+        all.extend([&mut self.map, &mut self.mu, &mut self.log_sigma]);
+        all
+    }
+
     pub fn forward(
         &mut self,
         x: &Tensor,
@@ -131,6 +144,23 @@ impl Generator {
             None
         };
         Ok(Self { fc, ups, refines, map, out, attention, base, c128 })
+    }
+
+    /// Every layer (for the checkpoint's buffers).
+    pub fn layers(&self) -> Vec<&Layer> {
+        let mut all: Vec<&Layer> = vec![&self.fc];
+        all.extend(self.ups.iter());
+        all.extend(self.refines.iter());
+        all.extend([&self.map, &self.out]);
+        all
+    }
+
+    pub fn layers_mut(&mut self) -> Vec<&mut Layer> {
+        let mut all: Vec<&mut Layer> = vec![&mut self.fc];
+        all.extend(self.ups.iter_mut());
+        all.extend(self.refines.iter_mut());
+        all.extend([&mut self.map, &mut self.out]);
+        all
     }
 
     pub fn forward(&mut self, z: &Tensor, one_hots: &Tensor, pass: Pass) -> Result<Tensor> {
@@ -215,6 +245,23 @@ impl Discriminator {
             None
         };
         Ok(Self { trunk, heads, attention })
+    }
+
+    /// Every layer (for the checkpoint's buffers).
+    pub fn layers(&self) -> Vec<&Layer> {
+        let mut all: Vec<&Layer> = self.trunk.iter().collect();
+        for [a, b] in self.heads.iter() {
+            all.extend([a, b]);
+        }
+        all
+    }
+
+    pub fn layers_mut(&mut self) -> Vec<&mut Layer> {
+        let mut all: Vec<&mut Layer> = self.trunk.iter_mut().collect();
+        for [a, b] in self.heads.iter_mut() {
+            all.extend([a, b]);
+        }
+        all
     }
 
     /// `head` 0 judges masked frames, 1 full frames.

@@ -153,3 +153,44 @@ fn a_step_is_a_function_of_the_seed_whatever_the_thread_count() {
     assert_eq!(one, run(2, 4));
     assert_ne!(one, run(1, 5));
 }
+
+#[test]
+fn resuming_from_a_checkpoint_gives_the_bytes_of_an_uninterrupted_run() {
+    // Every variant's state: batch-norm statistics, spectral-norm vectors (sagan), the Fisher
+    // multipliers (fisher), both optimizers' moments and step counts.
+    for gan in [Gan::Sagan, Gan::Fisher] {
+        let c = tiny(gan);
+        let b = batch(&c, 3, 9);
+        let mut straight = VaeGan::new(c, 6, &Device::Cpu).unwrap();
+        for _ in 0..4 {
+            straight.train_step(&b).unwrap();
+        }
+        let mut first = VaeGan::new(c, 6, &Device::Cpu).unwrap();
+        for _ in 0..2 {
+            first.train_step(&b).unwrap();
+        }
+        let saved = first.to_bytes().unwrap();
+        let mut resumed = VaeGan::from_bytes(&saved, &Device::Cpu).unwrap();
+        assert_eq!(resumed.to_bytes().unwrap(), saved);
+        for _ in 0..2 {
+            resumed.train_step(&b).unwrap();
+        }
+        assert_eq!(resumed.to_bytes().unwrap(), straight.to_bytes().unwrap(), "{gan:?}");
+        if gan == Gan::Fisher {
+            assert!(straight.fisher_lambda.iter().all(|l| *l != 0.0));
+        }
+    }
+}
+
+#[test]
+fn a_checkpoint_of_another_configuration_is_refused_and_changes_nothing() {
+    let b = batch(&tiny(Gan::Acgan), 2, 1);
+    let mut a = VaeGan::new(tiny(Gan::Acgan), 1, &Device::Cpu).unwrap();
+    a.train_step(&b).unwrap();
+    let mut other = VaeGan::new(tiny(Gan::Sngan), 1, &Device::Cpu).unwrap();
+    let before = other.to_bytes().unwrap();
+    let e = other.restore(&a.to_bytes().unwrap()).unwrap_err().to_string();
+    assert!(e.contains("differs"), "{e}");
+    assert_eq!(other.to_bytes().unwrap(), before);
+    assert!(VaeGan::from_bytes(b"not a checkpoint", &Device::Cpu).is_err());
+}
