@@ -48,6 +48,8 @@ pub fn registry() -> Registry {
     r.register::<video::video_metrics::VideoMetrics>();
     r.register::<visuomotor::pick_sim::PickSim>();
     r.register::<visuomotor::train_vaegan::TrainVaeGan>();
+    r.register::<visuomotor::motor::Encode>();
+    r.register::<visuomotor::motor::TrainMotor>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
     r

@@ -2,5 +2,6 @@
 
 pub mod bilstm;
 pub mod motor;
+pub mod motor_train;
 pub mod penalty;
 pub mod vaegan;
