@@ -194,8 +194,7 @@ impl Default for TrainMotorParams {
     }
 }
 
-/// Values of the one-hots after the latent: tasks, objects, colours.
-pub const ONE_HOTS: usize = TaskKind::ALL.len() + ObjectKind::ALL.len() + Color::ALL.len();
+pub use visuomotor::policy::ONE_HOTS;
 
 impl TrainMotorParams {
     pub fn config(&self, latent: usize) -> MotorConfig {
@@ -343,13 +342,7 @@ pub fn to_sequences(lat: &RecordBatch, view: &DemosView) -> Result<(Vec<Sequence
             .ok_or_else(|| format!("row {row}: unknown object"))?;
         let colour = Color::from_name(view.colour(row))
             .ok_or_else(|| format!("row {row}: unknown colour"))?;
-        let mut hot = [0f32; ONE_HOTS];
-        hot[TaskKind::ALL.iter().position(|&k| k == task).expect("listed")] = 1.0;
-        hot[TaskKind::ALL.len()
-            + ObjectKind::ALL.iter().position(|&k| k == object).expect("listed")] = 1.0;
-        hot[TaskKind::ALL.len()
-            + ObjectKind::ALL.len()
-            + Color::ALL.iter().position(|&k| k == colour).expect("listed")] = 1.0;
+        let hot = visuomotor::policy::one_hots_of(task, object, colour);
         x.extend_from_slice(&hot);
         inputs.push(x);
         joints.push(view.joints(row));
@@ -444,47 +437,7 @@ mod tests {
     use super::*;
     use serde_json::json;
 
-    fn run(
-        kind: &str,
-        params: serde_json::Value,
-        inputs: Vec<(&str, Artifact)>,
-    ) -> Result<Outputs, StageError> {
-        let registry = crate::registry();
-        let stage = registry.get(kind).unwrap();
-        let resolved = stage.resolve(&params).unwrap();
-        let inputs = inputs.into_iter().map(|(k, v)| (k.to_string(), v));
-        stage.run(&resolved, &Context::for_test(inputs, 7))
-    }
-
-    /// Demos, a VAE-GAN trained 2 iterations on them, and their latents.
-    fn pipeline() -> (Artifact, Artifact, Artifact) {
-        let demos = run(
-            "pick_sim",
-            json!({"tasks": ["pick", "push"], "objects": ["box"], "colours": ["blue"],
-            "demos_per_pair": 1, "resolution": 32, "disturbed": 0.0}),
-            vec![],
-        )
-        .unwrap()
-        .remove("demos")
-        .unwrap();
-        let vaegan = run(
-            "train_vaegan",
-            json!({"gan": "acgan", "width": 0.25, "latent": 6, "iterations": 2, "batch_size": 4}),
-            vec![("demos", demos.clone())],
-        )
-        .unwrap()
-        .remove("checkpoint")
-        .unwrap();
-        let latents = run(
-            "encode",
-            json!({}),
-            vec![("checkpoint", vaegan.clone()), ("demos", demos.clone())],
-        )
-        .unwrap()
-        .remove("latents")
-        .unwrap();
-        (demos, vaegan, latents)
-    }
+    use crate::visuomotor::testing::{pipeline, run};
 
     fn table(a: &Artifact) -> &RecordBatch {
         match a {

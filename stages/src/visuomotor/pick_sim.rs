@@ -56,7 +56,7 @@ pub enum ColourName {
 }
 
 impl TaskName {
-    fn kind(self) -> TaskKind {
+    pub fn kind(self) -> TaskKind {
         match self {
             TaskName::Pick => TaskKind::Pick,
             TaskName::Push => TaskKind::Push,
@@ -65,7 +65,13 @@ impl TaskName {
 }
 
 impl ObjectName {
-    fn kind(self) -> ObjectKind {
+    /// Every object, in the spec's order.
+    pub fn all() -> Vec<ObjectName> {
+        use ObjectName::*;
+        vec![Bowl, Towel, Ball, Plate, Dumbbell, Box]
+    }
+
+    pub fn kind(self) -> ObjectKind {
         match self {
             ObjectName::Bowl => ObjectKind::Bowl,
             ObjectName::Towel => ObjectKind::Towel,
@@ -78,7 +84,7 @@ impl ObjectName {
 }
 
 impl ColourName {
-    fn color(self) -> Color {
+    pub fn color(self) -> Color {
         match self {
             ColourName::Red => Color::Red,
             ColourName::White => Color::White,
@@ -117,14 +123,7 @@ impl Default for PickSimParams {
         let c = DemoConfig::default();
         Self {
             tasks: vec![TaskName::Pick, TaskName::Push],
-            objects: vec![
-                ObjectName::Bowl,
-                ObjectName::Towel,
-                ObjectName::Ball,
-                ObjectName::Plate,
-                ObjectName::Dumbbell,
-                ObjectName::Box,
-            ],
+            objects: ObjectName::all(),
             colours: vec![
                 ColourName::Red,
                 ColourName::White,

@@ -11,4 +11,5 @@
 
 pub mod model;
 pub mod nn;
+pub mod policy;
 pub mod sim;

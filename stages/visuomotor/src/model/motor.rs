@@ -88,27 +88,53 @@ impl Motor {
             candle_core::bail!("the motor network takes {} values per step, not {width}", c.input);
         }
         let masks = self.masks(n, inputs.dtype(), inputs.device(), pass)?;
-        let mut states: Vec<State> =
-            self.cells.iter().map(|cell| cell.zero_state(n)).collect::<Result<_>>()?;
+        let mut states = self.zero_states(n)?;
         let mut features = Vec::with_capacity(steps);
         for t in 0..steps {
             let x = inputs.narrow(1, t, 1)?.squeeze(1)?;
-            let mut below: Option<Tensor> = None;
-            let mut hidden = Vec::with_capacity(c.layers);
-            for (l, cell) in self.cells.iter().enumerate() {
-                let input = match &below {
-                    None => x.clone(),
-                    Some(h) => Tensor::cat(&[&x, &drop(h, masks.as_ref().map(|m| &m[l - 1]))?], 1)?,
-                };
-                states[l] = cell.step(&input, &states[l])?;
-                below = Some(states[l].h.clone());
-                hidden.push(states[l].h.clone());
-            }
-            let all = Tensor::cat(&hidden, 1)?;
-            features.push(drop(&all, masks.as_ref().map(|m| &m[c.layers - 1]))?);
+            features.push(self.layers_step(&x, &mut states, masks.as_deref())?);
         }
         // (N, T, L·H) → (N·T, L·H), rows in (sample, step) order.
         let features = Tensor::stack(&features, 1)?.reshape((n * steps, c.layers * c.hidden))?;
+        let raw =
+            features.matmul(self.head_w.as_tensor())?.broadcast_add(self.head_b.as_tensor())?;
+        Mixture::from_raw(&raw, c.components, c.joints, c.sigma_floor)
+    }
+
+    /// One step of every layer for the inputs `x` (N, I), updating `states`: the head's input
+    /// (N, L·H), dropped out by `masks` when given.
+    fn layers_step(
+        &self,
+        x: &Tensor,
+        states: &mut [State],
+        masks: Option<&[Tensor]>,
+    ) -> Result<Tensor> {
+        let layers = self.config.layers;
+        let mut below: Option<Tensor> = None;
+        let mut hidden = Vec::with_capacity(layers);
+        for (l, cell) in self.cells.iter().enumerate() {
+            let input = match &below {
+                None => x.clone(),
+                Some(h) => Tensor::cat(&[x, &drop(h, masks.map(|m| &m[l - 1]))?], 1)?,
+            };
+            states[l] = cell.step(&input, &states[l])?;
+            below = Some(states[l].h.clone());
+            hidden.push(states[l].h.clone());
+        }
+        drop(&Tensor::cat(&hidden, 1)?, masks.map(|m| &m[layers - 1]))
+    }
+
+    /// The zero states of a batch of `n` closed-loop runs.
+    pub fn zero_states(&self, n: usize) -> Result<Vec<State>> {
+        self.cells.iter().map(|cell| cell.zero_state(n)).collect()
+    }
+
+    /// One evaluation step in closed loop: the mixture for the inputs `x` (N, I) of this frame,
+    /// `states` carried from the previous frame (start from [`Self::zero_states`]). The same
+    /// numbers as [`Self::forward`] on the whole sequence in evaluation.
+    pub fn step(&self, x: &Tensor, states: &mut [State]) -> Result<Mixture> {
+        let c = self.config;
+        let features = self.layers_step(x, states, None)?;
         let raw =
             features.matmul(self.head_w.as_tensor())?.broadcast_add(self.head_b.as_tensor())?;
         Mixture::from_raw(&raw, c.components, c.joints, c.sigma_floor)
@@ -204,6 +230,22 @@ mod tests {
         assert_eq!(mix.means.dims(), [8, 32, 7]);
         assert_eq!(mix.mode().unwrap().dims(), [8, 7]);
         assert!(m.forward(&values(&[2, 4, 76], 1), Pass::Eval).is_err());
+    }
+
+    #[test]
+    fn stepping_in_closed_loop_gives_the_numbers_of_the_whole_sequence() {
+        let dev = Device::Cpu;
+        let m = Motor::new(&mut Init::new(8, &dev), small(4, 0.5)).unwrap();
+        let x = values(&[2, 5, 4], 8);
+        let whole = m.forward(&x, Pass::Eval).unwrap().mode().unwrap().to_vec2::<f32>().unwrap();
+        let mut states = m.zero_states(2).unwrap();
+        for t in 0..5 {
+            let xt = x.narrow(1, t, 1).unwrap().squeeze(1).unwrap();
+            let mode = m.step(&xt, &mut states).unwrap().mode().unwrap().to_vec2::<f32>().unwrap();
+            for s in 0..2 {
+                assert_eq!(mode[s], whole[s * 5 + t], "sample {s} step {t}");
+            }
+        }
     }
 
     #[test]
