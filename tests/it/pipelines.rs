@@ -32,7 +32,8 @@ fn every_shipped_pipeline_checks() {
             "quick.yaml",
             "video-data.yaml",
             "video-quick.yaml",
-            "video.yaml"
+            "video.yaml",
+            "visuomotor-quick.yaml"
         ]
     );
     // The pipelines of recorded experiments that are not a shipped file with `--set`.
@@ -395,4 +396,59 @@ fn the_plain_branch_is_the_unweighted_finetune_at_any_thread_count() {
     let oracle = t.checkpoint().unwrap().to_bytes().unwrap();
     assert_eq!(Checkpoint::from_bytes(plain).unwrap().iteration, ck.iteration + 3);
     assert!(*plain == oracle, "the plain branch is not the unweighted loop");
+}
+
+#[test]
+fn tiny_visuomotor_quick_pipeline_runs_end_to_end_twice() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let p = Project::new();
+    let file = "visuomotor-quick.yaml";
+    p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
+    let mut sets: Vec<String> =
+        ["demos.tasks=[pick]", "demos.objects=[box, ball]", "demos.colours=[red]"]
+            .map(String::from)
+            .to_vec();
+    for stage in ["vaegan", "vaegan_none"] {
+        sets.extend(["iterations=2", "batch_size=4", "latent=8"].map(|kv| format!("{stage}.{kv}")));
+    }
+    for stage in ["motor", "motor_none"] {
+        sets.extend(
+            ["iterations=2", "batch_size=2", "layers=1", "hidden=8", "components=2"]
+                .map(|kv| format!("{stage}.{kv}")),
+        );
+    }
+    for stage in ["success", "success_none", "success_expert"] {
+        sets.extend(
+            ["episodes=1", "tasks=[pick]", "objects=[box]", "conditions=[benign, physical]"]
+                .map(|kv| format!("{stage}.{kv}")),
+        );
+    }
+    let mut args = vec!["run", file, "--json"];
+    for s in &sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    let first = p.run(&args);
+    assert_eq!(first.code, 0, "{}\n{}", first.stderr, first.stdout);
+    assert_eq!(first.with_status("ran").len(), first.statuses().len(), "{}", first.stdout);
+    let second = p.run(&args);
+    assert_eq!(second.code, 0, "{}", second.stderr);
+    assert!(second.with_status("ran").is_empty(), "second run: {}", second.stdout);
+    use arrow::array::AsArray;
+    for (name, policy) in
+        [("success_teacher", "learned"), ("success_none", "learned"), ("success_expert", "expert")]
+    {
+        let t = read_table(&p.join(&format!("results/visuomotor-quick/{name}.parquet")));
+        // One task, one object, two conditions, one episode (one colour) each.
+        assert_eq!(t.num_rows(), 2, "{name}");
+        let policies = t.column_by_name("policy").unwrap().as_string::<i32>();
+        assert!(policies.iter().all(|p| p == Some(policy)), "{name}");
+    }
+    let expert = read_table(&p.join("results/visuomotor-quick/success_expert.parquet"));
+    let successes =
+        expert.column_by_name("successes").unwrap().as_primitive::<arrow::datatypes::UInt32Type>();
+    assert_eq!(
+        successes.values().iter().sum::<u32>(),
+        2,
+        "the expert picks the box in both conditions"
+    );
 }

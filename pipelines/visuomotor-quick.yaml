@@ -1,0 +1,65 @@
+# The visuomotor system (specs/visuomotor.md, seed 001) scaled down to minutes on a 2-core CPU:
+# expert demonstrations in pick_sim, the VAE-GAN (sagan) with the teacher's attention and
+# without it (the baseline), the latents of every frame, the motor network on each, and
+# closed-loop success of both learned policies and of the scripted expert (the reference) per
+# task, object and condition.
+#
+#   pipeline run pipelines/visuomotor-quick.yaml     # results in results/visuomotor-quick/
+#   pipeline run pipelines/visuomotor-quick.yaml     # again: nothing runs
+#
+# Far smaller than the seed: one demonstration per task, object and colour (60 of 40 frames)
+# at 32×32, the networks at a quarter of the spec's channels, a few hundred iterations. Not
+# yet here: the RL sampling module, the BiLSTM variant and the figures.
+name: visuomotor-quick
+seed: 1
+stages:
+  demos:
+    kind: pick_sim
+    with: { demos_per_pair: 1, resolution: 32 }
+
+  vaegan:
+    kind: train_vaegan
+    inputs: { demos: demos.demos }
+    with: { gan: sagan, attention: teacher, width: 0.25, latent: 32, iterations: 200, batch_size: 16 }
+  vaegan_none:
+    # The baseline: the same network with no attention mask.
+    kind: train_vaegan
+    inputs: { demos: demos.demos }
+    with: { gan: sagan, attention: none, width: 0.25, latent: 32, iterations: 200, batch_size: 16 }
+
+  latents:
+    kind: encode
+    inputs: { checkpoint: vaegan.checkpoint, demos: demos.demos }
+  latents_none:
+    kind: encode
+    inputs: { checkpoint: vaegan_none.checkpoint, demos: demos.demos }
+
+  motor:
+    kind: train_motor
+    inputs: { latents: latents.latents, demos: demos.demos }
+    with: { iterations: 300, batch_size: 16, window: 20 }
+  motor_none:
+    kind: train_motor
+    inputs: { latents: latents_none.latents, demos: demos.demos }
+    with: { iterations: 300, batch_size: 16, window: 20 }
+
+  success:
+    kind: evaluate_policy
+    inputs: { encoder: vaegan.checkpoint, motor: motor.checkpoint }
+    with: { episodes: 5 }
+  success_none:
+    kind: evaluate_policy
+    inputs: { encoder: vaegan_none.checkpoint, motor: motor_none.checkpoint }
+    with: { episodes: 5 }
+  success_expert:
+    kind: evaluate_policy
+    with: { policy: expert, episodes: 5, resolution: 32 }
+
+outputs:
+  success.success: results/visuomotor-quick/success_teacher.parquet
+  success_none.success: results/visuomotor-quick/success_none.parquet
+  success_expert.success: results/visuomotor-quick/success_expert.parquet
+  vaegan.log: results/visuomotor-quick/log_vaegan.parquet
+  vaegan_none.log: results/visuomotor-quick/log_vaegan_none.parquet
+  motor.log: results/visuomotor-quick/log_motor.parquet
+  motor_none.log: results/visuomotor-quick/log_motor_none.parquet
