@@ -1,15 +1,15 @@
 # The visuomotor system (specs/visuomotor.md, seed 001) scaled down to minutes on a 2-core CPU:
 # expert demonstrations in pick_sim, the VAE-GAN (sagan) with the teacher's attention and
 # without it (the baseline), the latents of every frame, the motor network on each, and
-# closed-loop success of both learned policies and of the scripted expert (the reference) per
-# task, object and condition.
+# closed-loop success of the learned policies (with and without attention, and the BiLSTM
+# variant) and of the scripted expert (the reference) per task, object and condition.
 #
 #   pipeline run pipelines/visuomotor-quick.yaml     # results in results/visuomotor-quick/
 #   pipeline run pipelines/visuomotor-quick.yaml     # again: nothing runs
 #
 # Far smaller than the seed: one demonstration per task, object and colour (60 of 40 frames)
 # at 32×32, the networks at a quarter of the spec's channels, a few hundred iterations. Not
-# yet here: the RL sampling module, the BiLSTM variant and the figures.
+# yet here: the RL sampling module and the figures.
 name: visuomotor-quick
 seed: 1
 stages:
@@ -38,6 +38,11 @@ stages:
     kind: train_motor
     inputs: { latents: latents.latents, demos: demos.demos }
     with: { iterations: 300, batch_size: 16, window: 20 }
+  motor_bilstm:
+    # The seed's BiLSTM variant: attention over the last 8 latents.
+    kind: train_motor
+    inputs: { latents: latents.latents, demos: demos.demos }
+    with: { cell: bilstm_attention, iterations: 300, batch_size: 16, window: 20 }
   motor_none:
     kind: train_motor
     inputs: { latents: latents_none.latents, demos: demos.demos }
@@ -46,6 +51,10 @@ stages:
   success:
     kind: evaluate_policy
     inputs: { encoder: vaegan.checkpoint, motor: motor.checkpoint }
+    with: { episodes: 5 }
+  success_bilstm:
+    kind: evaluate_policy
+    inputs: { encoder: vaegan.checkpoint, motor: motor_bilstm.checkpoint }
     with: { episodes: 5 }
   success_none:
     kind: evaluate_policy
@@ -57,6 +66,7 @@ stages:
 
 outputs:
   success.success: results/visuomotor-quick/success_teacher.parquet
+  success_bilstm.success: results/visuomotor-quick/success_bilstm.parquet
   success_none.success: results/visuomotor-quick/success_none.parquet
   success_expert.success: results/visuomotor-quick/success_expert.parquet
   vaegan.log: results/visuomotor-quick/log_vaegan.parquet

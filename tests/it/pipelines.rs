@@ -411,13 +411,13 @@ fn tiny_visuomotor_quick_pipeline_runs_end_to_end_twice() {
     for stage in ["vaegan", "vaegan_none"] {
         sets.extend(["iterations=2", "batch_size=4", "latent=8"].map(|kv| format!("{stage}.{kv}")));
     }
-    for stage in ["motor", "motor_none"] {
+    for stage in ["motor", "motor_none", "motor_bilstm"] {
         sets.extend(
             ["iterations=2", "batch_size=2", "layers=1", "hidden=8", "components=2"]
                 .map(|kv| format!("{stage}.{kv}")),
         );
     }
-    for stage in ["success", "success_none", "success_expert"] {
+    for stage in ["success", "success_none", "success_bilstm", "success_expert"] {
         sets.extend(
             ["episodes=1", "tasks=[pick]", "objects=[box]", "conditions=[benign, physical]"]
                 .map(|kv| format!("{stage}.{kv}")),

@@ -171,7 +171,8 @@ impl StageKind for EvaluatePolicy {
                     .map_err(|e| StageError::bad_input("encoder", e.to_string()))?;
                 let motor = MotorTrainer::from_bytes(mot, &device)
                     .map_err(|e| StageError::bad_input("motor", e.to_string()))?;
-                if motor.motor.config.input != vaegan.config.latent + visuomotor::policy::ONE_HOTS {
+                if motor.motor.config().input != vaegan.config.latent + visuomotor::policy::ONE_HOTS
+                {
                     return Err(StageError::bad_input(
                         "motor",
                         "it was trained on latents of another size than the encoder's",
@@ -325,26 +326,29 @@ mod tests {
     #[test]
     fn a_learned_policy_runs_in_closed_loop_and_missing_networks_are_named() {
         let (demos, vaegan, latents) = pipeline();
-        let motor = run(
-            "train_motor",
-            json!({"layers": 1, "hidden": 8, "components": 2, "window": 6, "iterations": 2, "batch_size": 2}),
-            vec![("latents", latents), ("demos", demos)],
-        )
-        .unwrap()
-        .remove("checkpoint")
-        .unwrap();
         let params =
             json!({"conditions": ["benign"], "episodes": 2, "tasks": ["pick"], "objects": ["box"]});
-        let t = table(
-            &run(
-                "evaluate_policy",
-                params.clone(),
-                vec![("encoder", vaegan.clone()), ("motor", motor.clone())],
+        for cell in ["lstm", "bilstm_attention"] {
+            let motor = run(
+                "train_motor",
+                json!({"cell": cell, "attention_window": 3, "layers": 1, "hidden": 8, "components": 2,
+                    "window": 6, "iterations": 2, "batch_size": 2}),
+                vec![("latents", latents.clone()), ("demos", demos.clone())],
             )
-            .unwrap(),
-        );
-        assert_eq!(t.num_rows(), 2);
-        assert!(t.column(0).as_string::<i32>().iter().all(|p| p == Some("learned")));
+            .unwrap()
+            .remove("checkpoint")
+            .unwrap();
+            let t = table(
+                &run(
+                    "evaluate_policy",
+                    params.clone(),
+                    vec![("encoder", vaegan.clone()), ("motor", motor)],
+                )
+                .unwrap(),
+            );
+            assert_eq!(t.num_rows(), 2, "{cell}");
+            assert!(t.column(0).as_string::<i32>().iter().all(|p| p == Some("learned")));
+        }
         let e = run("evaluate_policy", params.clone(), vec![("encoder", vaegan.clone())])
             .unwrap_err()
             .to_string();

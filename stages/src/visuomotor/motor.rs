@@ -25,6 +25,7 @@ use serde::{Deserialize, Serialize};
 use train::driver::Training;
 use visuomotor::model::motor::MotorConfig;
 use visuomotor::model::motor_train::{MotorTrainer, Sequence, FORMAT};
+use visuomotor::model::net::Cell;
 use visuomotor::model::vaegan::data::FrameSet;
 use visuomotor::model::vaegan::layers::Pass;
 use visuomotor::model::vaegan::VaeGan;
@@ -149,8 +150,7 @@ pub enum CellName {
     /// Stacked layer-normalized LSTMs.
     #[default]
     Lstm,
-    /// A bidirectional LSTM over a window of past latents with attention (its training is not
-    /// built yet: refused).
+    /// A bidirectional LSTM over a window of past latents with attention.
     BilstmAttention,
 }
 
@@ -168,6 +168,8 @@ pub struct TrainMotorParams {
     pub dropout: f64,
     /// Frames per training window.
     pub window: usize,
+    /// Past frames the `bilstm_attention` cell attends over.
+    pub attention_window: usize,
     /// Adam's learning rate (β₁ 0.9).
     pub lr: f64,
     pub iterations: u64,
@@ -186,6 +188,7 @@ impl Default for TrainMotorParams {
             components: 32,
             dropout: 0.5,
             window: 20,
+            attention_window: 8,
             lr: 1e-3,
             iterations: 1000,
             batch_size: 16,
@@ -197,6 +200,13 @@ impl Default for TrainMotorParams {
 pub use visuomotor::policy::ONE_HOTS;
 
 impl TrainMotorParams {
+    pub fn cell(&self) -> Cell {
+        match self.cell {
+            CellName::Lstm => Cell::Lstm,
+            CellName::BilstmAttention => Cell::BiLstmAttention { window: self.attention_window },
+        }
+    }
+
     pub fn config(&self, latent: usize) -> MotorConfig {
         MotorConfig {
             input: latent + ONE_HOTS,
@@ -230,17 +240,12 @@ impl StageKind for TrainMotor {
     }
 
     fn validate(p: &Self::Params) -> Result<(), ParamError> {
-        if p.cell == CellName::BilstmAttention {
-            return Err(ParamError::new(
-                "cell",
-                "`bilstm_attention` training is not built yet; use `lstm`",
-            ));
-        }
         for (path, v) in [
             ("layers", p.layers),
             ("hidden", p.hidden),
             ("components", p.components),
             ("window", p.window),
+            ("attention_window", p.attention_window),
             ("batch_size", p.batch_size),
         ] {
             if v == 0 {
@@ -264,7 +269,8 @@ impl StageKind for TrainMotor {
             Some(bytes) => {
                 let t = MotorTrainer::from_bytes(bytes, &device)
                     .map_err(|e| StageError::bad_input("resume", e.to_string()))?;
-                if t.motor.config != config || t.window != p.window {
+                if t.motor.config() != config || t.motor.cell() != p.cell() || t.window != p.window
+                {
                     return Err(StageError::bad_input(
                         "resume",
                         "the checkpoint's network differs from the requested one",
@@ -272,7 +278,7 @@ impl StageKind for TrainMotor {
                 }
                 t
             }
-            None => MotorTrainer::new(config, p.window, p.lr, ctx.seed(), &device)
+            None => MotorTrainer::new(config, p.cell(), p.window, p.lr, ctx.seed(), &device)
                 .map_err(StageError::other)?,
         };
         let mut run = Run { trainer: &mut trainer, data: &data, batch_size: p.batch_size };
@@ -407,9 +413,11 @@ impl Training<StageError> for Run<'_> {
     }
 
     fn restore(&mut self, state: Vec<u8>) -> Result<(), String> {
-        let device = self.trainer.motor.head_w.device().clone();
+        let device = self.trainer.motor.device();
         let t = MotorTrainer::from_bytes(&state, &device).map_err(|e| e.to_string())?;
-        if t.motor.config != self.trainer.motor.config {
+        if t.motor.config() != self.trainer.motor.config()
+            || t.motor.cell() != self.trainer.motor.cell()
+        {
             return Err("the saved state is of another network".into());
         }
         *self.trainer = t;
@@ -496,7 +504,7 @@ mod tests {
         assert_eq!(bytes(&resumed["checkpoint"]), bytes(&whole["checkpoint"]));
         let t = MotorTrainer::from_bytes(&bytes(&whole["checkpoint"]), &candle_core::Device::Cpu)
             .unwrap();
-        assert_eq!((t.step, t.motor.config.input), (4, 6 + ONE_HOTS));
+        assert_eq!((t.step, t.motor.config().input), (4, 6 + ONE_HOTS));
     }
 
     #[test]
@@ -520,9 +528,10 @@ mod tests {
         assert!(e.starts_with("row 0:"), "{e}");
         let e = TrainMotor::validate(&TrainMotorParams {
             cell: CellName::BilstmAttention,
+            attention_window: 0,
             ..Default::default()
         });
-        assert_eq!(e.unwrap_err().path, "cell");
+        assert_eq!(e.unwrap_err().path, "attention_window");
         let e = TrainMotor::validate(&TrainMotorParams { dropout: 1.0, ..Default::default() });
         assert_eq!(e.unwrap_err().path, "dropout");
     }

@@ -45,11 +45,16 @@ mod tests {
     #[test]
     fn a_known_gradient_passes_and_a_wrong_one_fails() {
         let x = Tensor::new(&[0.3f64, -1.2, 2.0], &Device::Cpu).unwrap();
-        check_gradients(&[x.clone()], &|t| t[0].sqr().unwrap().sum_all().unwrap(), 3, 1e-6);
+        check_gradients(
+            std::slice::from_ref(&x),
+            &|t| t[0].sqr().unwrap().sum_all().unwrap(),
+            3,
+            1e-6,
+        );
         // detach() hides the gradient of the second term: the check must notice.
         let wrong = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             check_gradients(
-                &[x.clone()],
+                std::slice::from_ref(&x),
                 &|t| {
                     (t[0].sqr().unwrap() + t[0].detach().exp().unwrap()).unwrap().sum_all().unwrap()
                 },

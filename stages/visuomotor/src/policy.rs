@@ -7,11 +7,10 @@
 
 use candle_core::{Device, Result, Tensor};
 
-use crate::model::motor::Motor;
+use crate::model::net::{MotorNet, Rollout};
 use crate::model::vaegan::data::FrameSet;
 use crate::model::vaegan::layers::Pass;
 use crate::model::vaegan::VaeGan;
-use crate::nn::lstm::State;
 use crate::sim::arm::Joints;
 use crate::sim::objects::{Color, ObjectKind};
 use crate::sim::runner::{Observation, Policy};
@@ -38,31 +37,31 @@ pub fn one_hots_of(kind: TaskKind, object: ObjectKind, colour: Color) -> [f32; O
 /// Encoder and motor network acting in the loop for one episode's task.
 pub struct LearnedPolicy<'a> {
     pub vaegan: &'a mut VaeGan,
-    pub motor: &'a Motor,
+    pub motor: &'a MotorNet,
     hot: [f32; ONE_HOTS],
     /// The encoder's command input: object then colour one-hots.
     encoder_hot: Tensor,
-    states: Vec<State>,
+    memory: Rollout,
     device: Device,
     /// The first error of the episode (the arm then holds still).
     pub error: Option<String>,
 }
 
 impl<'a> LearnedPolicy<'a> {
-    pub fn new(vaegan: &'a mut VaeGan, motor: &'a Motor, task: &Task) -> Result<Self> {
+    pub fn new(vaegan: &'a mut VaeGan, motor: &'a MotorNet, task: &Task) -> Result<Self> {
         let device = vaegan.opt_eg.vars[0].1.device().clone();
         let hot = one_hots(task);
         let t = TaskKind::ALL.len();
         let encoder_hot = Tensor::from_vec(hot[t..].to_vec(), (1, ONE_HOTS - t), &device)?;
-        if motor.config.input != vaegan.config.latent + ONE_HOTS {
+        if motor.config().input != vaegan.config.latent + ONE_HOTS {
             candle_core::bail!(
                 "the motor network takes {} inputs, the encoder gives {} + {ONE_HOTS}",
-                motor.config.input,
+                motor.config().input,
                 vaegan.config.latent
             );
         }
-        let states = motor.zero_states(1)?;
-        Ok(Self { vaegan, motor, hot, encoder_hot, states, device, error: None })
+        let memory = motor.rollout(1)?;
+        Ok(Self { vaegan, motor, hot, encoder_hot, memory, device, error: None })
     }
 
     fn next(&mut self, obs: &Observation) -> Result<Joints> {
@@ -72,7 +71,7 @@ impl<'a> LearnedPolicy<'a> {
         let hot = Tensor::from_vec(self.hot.to_vec(), (1, ONE_HOTS), &self.device)?;
         let x = Tensor::cat(&[&mu, &hot], 1)?;
         let joints =
-            self.motor.step(&x, &mut self.states)?.mode()?.flatten_all()?.to_vec1::<f32>()?;
+            self.motor.step(&x, &mut self.memory)?.mode()?.flatten_all()?.to_vec1::<f32>()?;
         joints.try_into().map_err(|_| candle_core::Error::msg("the motor network gives 7 joints"))
     }
 }

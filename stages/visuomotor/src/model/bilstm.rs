@@ -183,27 +183,7 @@ mod tests {
         let f64v = |v: &Var| {
             Var::from_tensor(&v.as_tensor().to_dtype(candle_core::DType::F64).unwrap()).unwrap()
         };
-        let cell = |c: &LstmCell| LstmCell {
-            w_x: f64v(&c.w_x),
-            w_h: f64v(&c.w_h),
-            bias: f64v(&c.bias),
-            ln_x: crate::nn::lstm::LayerNorm {
-                gain: f64v(&c.ln_x.gain),
-                bias: f64v(&c.ln_x.bias),
-                eps: 1e-5,
-            },
-            ln_h: crate::nn::lstm::LayerNorm {
-                gain: f64v(&c.ln_h.gain),
-                bias: f64v(&c.ln_h.bias),
-                eps: 1e-5,
-            },
-            ln_c: crate::nn::lstm::LayerNorm {
-                gain: f64v(&c.ln_c.gain),
-                bias: f64v(&c.ln_c.bias),
-                eps: 1e-5,
-            },
-            ..c.clone()
-        };
+        let cell = |c: &LstmCell| c.to_dtype(candle_core::DType::F64).unwrap();
         let y = values(&[1, 3, 3], 6).to_dtype(candle_core::DType::F64).unwrap();
         let f = |t: &[Tensor]| {
             let m64 = BiLstmAttention {

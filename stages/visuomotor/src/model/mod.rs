@@ -3,5 +3,6 @@
 pub mod bilstm;
 pub mod motor;
 pub mod motor_train;
+pub mod net;
 pub mod penalty;
 pub mod vaegan;

@@ -330,32 +330,7 @@ mod tests {
         let m = Motor::new(&mut Init::new(5, &dev), small(3, 0.0)).unwrap();
         let f64v =
             |v: &Var| Var::from_tensor(&v.as_tensor().to_dtype(DType::F64).unwrap()).unwrap();
-        let cells = m
-            .cells
-            .iter()
-            .map(|c| LstmCell {
-                input: c.input,
-                hidden: c.hidden,
-                w_x: f64v(&c.w_x),
-                w_h: f64v(&c.w_h),
-                bias: f64v(&c.bias),
-                ln_x: crate::nn::lstm::LayerNorm {
-                    gain: f64v(&c.ln_x.gain),
-                    bias: f64v(&c.ln_x.bias),
-                    eps: 1e-5,
-                },
-                ln_h: crate::nn::lstm::LayerNorm {
-                    gain: f64v(&c.ln_h.gain),
-                    bias: f64v(&c.ln_h.bias),
-                    eps: 1e-5,
-                },
-                ln_c: crate::nn::lstm::LayerNorm {
-                    gain: f64v(&c.ln_c.gain),
-                    bias: f64v(&c.ln_c.bias),
-                    eps: 1e-5,
-                },
-            })
-            .collect();
+        let cells = m.cells.iter().map(|c| c.to_dtype(DType::F64).unwrap()).collect();
         let m64 =
             Motor { config: m.config, cells, head_w: f64v(&m.head_w), head_b: f64v(&m.head_b) };
         let y = values(&[2, 3, 2], 7).to_dtype(DType::F64).unwrap();

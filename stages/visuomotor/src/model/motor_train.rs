@@ -8,7 +8,8 @@ use rand::Rng;
 use train::checkpoint::{self, Progress, Tensors};
 use train::{Adam, AdamConfig, Init};
 
-use super::motor::{Motor, MotorConfig, Pass};
+use super::motor::{MotorConfig, Pass};
+use super::net::{Cell, MotorNet};
 
 pub const FORMAT: &str = "pipeline-motor/1";
 
@@ -22,7 +23,7 @@ pub struct Sequence {
 
 /// The motor network with its optimizer, seed and progress.
 pub struct MotorTrainer {
-    pub motor: Motor,
+    pub motor: MotorNet,
     pub adam: Adam,
     pub seed: u64,
     pub step: u64,
@@ -31,9 +32,11 @@ pub struct MotorTrainer {
 }
 
 impl MotorTrainer {
-    /// A fresh network for `config`, Adam at `lr` (β₁ 0.9, β₂ 0.999).
+    /// A fresh network of `cell` for `config`, Adam at `lr` (β₁ 0.9, β₂ 0.999), trained on
+    /// windows of `window` steps.
     pub fn new(
         config: MotorConfig,
+        cell: Cell,
         window: usize,
         lr: f64,
         seed: u64,
@@ -43,7 +46,7 @@ impl MotorTrainer {
             candle_core::bail!("the training window needs at least one step");
         }
         let mut init = Init::new(seed, device);
-        let motor = Motor::new(&mut init, config)?;
+        let motor = MotorNet::new(&mut init, config, cell)?;
         let adam = Adam::new(init.vars, AdamConfig { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 })?;
         Ok(Self { motor, adam, seed, step: 0, window })
     }
@@ -58,7 +61,7 @@ impl MotorTrainer {
         if len == 0 {
             candle_core::bail!("a demonstration has fewer than two frames");
         }
-        let width = self.motor.config.input;
+        let width = self.motor.config().input;
         let (mut x, mut y) =
             (Vec::with_capacity(batch * len * width), Vec::with_capacity(batch * len * 7));
         for &r in &rows {
@@ -86,7 +89,7 @@ impl MotorTrainer {
         if data.is_empty() {
             candle_core::bail!("no demonstrations to train on");
         }
-        let device = self.motor.head_w.device().clone();
+        let device = self.motor.device();
         let (x, y) = self.batch(data, batch, &device)?;
         let loss =
             self.motor.loss(&x, &y, Pass::Train { seed: self.seed, iteration: self.step })?;
@@ -110,11 +113,12 @@ impl MotorTrainer {
         let extra = [
             ("window", self.window.to_string()),
             ("lr", self.adam.config.lr.to_bits().to_string()),
+            ("cell", self.motor.cell().to_text()),
         ];
         checkpoint::write_training(
             &tensors,
             FORMAT,
-            config_json(&self.motor.config),
+            config_json(&self.motor.config()),
             &progress,
             &extra,
         )
@@ -127,7 +131,10 @@ impl MotorTrainer {
             .map_err(train::Error::Checkpoint)?;
         let window = checkpoint::meta_u64(&meta, "window")? as usize;
         let lr = f64::from_bits(checkpoint::meta_u64(&meta, "lr")?);
-        let mut t = Self::new(config, window, lr, progress.seed, device)?;
+        let text = checkpoint::meta(&meta, "cell")?;
+        let cell = Cell::from_text(text)
+            .ok_or_else(|| train::Error::Checkpoint(format!("unknown cell `{text}`")))?;
+        let mut t = Self::new(config, cell, window, lr, progress.seed, device)?;
         let what = "this configuration";
         for (name, var) in &t.adam.vars {
             var.set(&checkpoint::take(&tensors, name, var.dims(), var.device(), what)?)?;
@@ -194,12 +201,18 @@ mod tests {
 
     #[test]
     fn resuming_gives_the_bytes_of_an_uninterrupted_run() {
+        for cell in [Cell::Lstm, Cell::BiLstmAttention { window: 4 }] {
+            resumes(cell);
+        }
+    }
+
+    fn resumes(cell: Cell) {
         let d = data();
-        let mut straight = MotorTrainer::new(config(), 8, 1e-3, 3, &Device::Cpu).unwrap();
+        let mut straight = MotorTrainer::new(config(), cell, 8, 1e-3, 3, &Device::Cpu).unwrap();
         for _ in 0..4 {
             straight.train_step(&d, 3).unwrap();
         }
-        let mut first = MotorTrainer::new(config(), 8, 1e-3, 3, &Device::Cpu).unwrap();
+        let mut first = MotorTrainer::new(config(), cell, 8, 1e-3, 3, &Device::Cpu).unwrap();
         first.train_step(&d, 3).unwrap();
         let saved = first.to_bytes().unwrap();
         let mut resumed = MotorTrainer::from_bytes(&saved, &Device::Cpu).unwrap();
@@ -208,15 +221,22 @@ mod tests {
             resumed.train_step(&d, 3).unwrap();
         }
         assert_eq!(resumed.to_bytes().unwrap(), straight.to_bytes().unwrap());
+        assert_eq!(resumed.motor.cell(), cell);
         assert!(MotorTrainer::from_bytes(b"nope", &Device::Cpu).is_err());
     }
 
     #[test]
     fn training_lowers_the_loss_and_bad_data_is_refused() {
         let d = data();
-        let mut t =
-            MotorTrainer::new(MotorConfig { dropout: 0.0, ..config() }, 10, 1e-2, 4, &Device::Cpu)
-                .unwrap();
+        let mut t = MotorTrainer::new(
+            MotorConfig { dropout: 0.0, ..config() },
+            Cell::Lstm,
+            10,
+            1e-2,
+            4,
+            &Device::Cpu,
+        )
+        .unwrap();
         let first = t.train_step(&d, 5).unwrap();
         let mut last = first;
         for _ in 0..80 {

@@ -34,6 +34,12 @@ impl LayerNorm {
         })
     }
 
+    /// A copy with its variables in `dtype` (the tests check the layers in f64).
+    pub fn to_dtype(&self, dtype: candle_core::DType) -> Result<Self> {
+        let v = |x: &Var| Var::from_tensor(&x.as_tensor().to_dtype(dtype)?);
+        Ok(Self { gain: v(&self.gain)?, bias: v(&self.bias)?, eps: self.eps })
+    }
+
     /// `(x − mean) / sqrt(var + eps) · gain + bias` over the last axis (biased variance).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let centered = x.broadcast_sub(&x.mean_keepdim(D::Minus1)?)?;
@@ -94,6 +100,21 @@ impl LstmCell {
             ln_x: LayerNorm::new(init, &format!("{name}.ln_x"), 4 * hidden)?,
             ln_h: LayerNorm::new(init, &format!("{name}.ln_h"), 4 * hidden)?,
             ln_c: LayerNorm::new(init, &format!("{name}.ln_c"), hidden)?,
+        })
+    }
+
+    /// A copy with its variables in `dtype` (the tests check the cells in f64).
+    pub fn to_dtype(&self, dtype: candle_core::DType) -> Result<Self> {
+        let v = |x: &Var| Var::from_tensor(&x.as_tensor().to_dtype(dtype)?);
+        Ok(Self {
+            input: self.input,
+            hidden: self.hidden,
+            w_x: v(&self.w_x)?,
+            w_h: v(&self.w_h)?,
+            bias: v(&self.bias)?,
+            ln_x: self.ln_x.to_dtype(dtype)?,
+            ln_h: self.ln_h.to_dtype(dtype)?,
+            ln_c: self.ln_c.to_dtype(dtype)?,
         })
     }
 
