@@ -43,7 +43,7 @@ impl Cell {
 /// A motor network of either cell.
 pub enum MotorNet {
     Lstm(Motor),
-    BiLstmAttention(BiLstmAttention),
+    BiLstmAttention(Box<BiLstmAttention>),
 }
 
 /// The closed-loop memory of one run of a batch.
@@ -57,7 +57,7 @@ impl MotorNet {
         Ok(match cell {
             Cell::Lstm => MotorNet::Lstm(Motor::new(init, config)?),
             Cell::BiLstmAttention { window } => {
-                MotorNet::BiLstmAttention(BiLstmAttention::new(init, config, window)?)
+                MotorNet::BiLstmAttention(Box::new(BiLstmAttention::new(init, config, window)?))
             }
         })
     }
