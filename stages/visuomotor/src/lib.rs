@@ -13,3 +13,5 @@ pub mod model;
 pub mod nn;
 pub mod policy;
 pub mod sim;
+#[cfg(test)]
+mod testing;

@@ -140,11 +140,7 @@ mod tests {
         }
     }
 
-    fn values(shape: &[usize], seed: u64) -> Tensor {
-        let n = shape.iter().product();
-        let v = train::rng::normal(&mut train::rng::stream(seed, "test", 0), n, 0.0, 1.0);
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-    }
+    use crate::testing::normal as values;
 
     #[test]
     fn windows_hold_the_last_steps_with_zeros_before_the_start() {

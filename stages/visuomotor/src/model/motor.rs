@@ -210,11 +210,7 @@ mod tests {
         }
     }
 
-    fn values(shape: &[usize], seed: u64) -> Tensor {
-        let n = shape.iter().product();
-        let v = train::rng::normal(&mut train::rng::stream(seed, "test", 0), n, 0.0, 1.0);
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-    }
+    use crate::testing::normal as values;
 
     #[test]
     fn the_spec_network_has_the_documented_shapes() {

@@ -137,11 +137,7 @@ impl MotorNet {
 mod tests {
     use super::*;
 
-    fn values(shape: &[usize], seed: u64) -> Tensor {
-        let n = shape.iter().product();
-        let v = train::rng::normal(&mut train::rng::stream(seed, "test", 0), n, 0.0, 1.0);
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-    }
+    use crate::testing::normal as values;
 
     #[test]
     fn closed_loop_steps_match_the_whole_sequence_for_both_cells() {

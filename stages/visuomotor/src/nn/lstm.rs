@@ -164,11 +164,7 @@ mod tests {
     use super::*;
     use candle_core::{DType, Device};
 
-    fn values(shape: &[usize], seed: u64) -> Tensor {
-        let n = shape.iter().product();
-        let v = train::rng::normal(&mut train::rng::stream(seed, "test", 0), n, 0.0, 1.0);
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap().to_dtype(DType::F64).unwrap()
-    }
+    use crate::testing::normal_f64 as values;
 
     fn rows(t: &Tensor) -> Vec<Vec<f64>> {
         t.to_vec2::<f64>().unwrap()

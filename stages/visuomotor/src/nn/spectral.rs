@@ -66,14 +66,10 @@ fn normalize(x: &Tensor, eps: f64) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{DType, Device};
+    use candle_core::Device;
     use nalgebra::DMatrix;
 
-    fn values(shape: &[usize], seed: u64) -> Tensor {
-        let n = shape.iter().product();
-        let v = train::rng::normal(&mut train::rng::stream(seed, "test", 0), n, 0.0, 1.0);
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap().to_dtype(DType::F64).unwrap()
-    }
+    use crate::testing::normal_f64 as values;
 
     /// The singular values of `w` seen as (out, rest), by nalgebra's SVD: the oracle.
     fn singular_values(w: &Tensor) -> Vec<f64> {

@@ -1,11 +1,7 @@
 use super::nets::realness;
 use super::*;
 
-fn values(shape: &[usize], seed: u64) -> Tensor {
-    let n = shape.iter().product();
-    let v = train::rng::normal(&mut train::rng::stream(seed, "test", 0), n, 0.0, 1.0);
-    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-}
+use crate::testing::normal as values;
 
 /// A batch of `n` frames at side `s`: smooth waves in [−1, 1] with per-frame random phases
 /// and directions, the masked frame the frame with its left half blacked out (−1), classes
