@@ -66,7 +66,6 @@ fn normalize(x: &Tensor, eps: f64) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
     use nalgebra::DMatrix;
 
     use crate::testing::normal_f64 as values;
