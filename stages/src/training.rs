@@ -13,6 +13,7 @@ use train::driver::Host;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum DeviceKind {
+    /// The CPU (every core rayon has).
     #[default]
     Cpu,
     /// candle's CUDA backend (GPU 0); needs the `cuda` cargo feature.

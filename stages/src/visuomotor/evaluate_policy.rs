@@ -59,6 +59,7 @@ pub enum PolicyName {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ConditionName {
+    /// No disturbance.
     Benign,
     /// The object knocked out of the gripper or moved mid-episode.
     Physical,
