@@ -4,6 +4,8 @@
 
 use std::time::Instant;
 
+use arrow::record_batch::RecordBatch;
+use engine::artifact::{parquet_to_table, table_to_parquet};
 use engine::{Context, ParamError, StageError};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -74,4 +76,30 @@ impl Host for EngineHost<'_> {
     fn message(&self, text: &str) {
         self.0.progress().message(text)
     }
+}
+
+/// A training log table as the bytes the driver saves beside the model's state.
+pub(crate) fn log_to_parquet(
+    table: Result<RecordBatch, arrow::error::ArrowError>,
+) -> Result<Vec<u8>, StageError> {
+    table_to_parquet(&table.map_err(StageError::other)?, &crate::artifacts::LOG)
+        .map_err(StageError::other)
+}
+
+/// The log table in bytes of [`log_to_parquet`].
+pub(crate) fn log_from_parquet(bytes: &[u8]) -> Result<RecordBatch, String> {
+    parquet_to_table(bytes.to_vec()).map(|(t, _)| t).map_err(|e| e.to_string())
+}
+
+/// A saved state that is a checkpoint of `format`, kept as its bytes (for models whose
+/// `restore` reads bytes), or why it is not one.
+pub(crate) fn checkpoint_state(bytes: &[u8], format: &str) -> Result<Vec<u8>, String> {
+    train::checkpoint::read_training(bytes, format, "")
+        .map(|_| bytes.to_vec())
+        .map_err(|e| e.to_string())
+}
+
+/// The iteration of a checkpoint of `format` ([`checkpoint_state`] checked it already).
+pub(crate) fn checkpoint_iteration(state: &[u8], format: &str) -> u64 {
+    train::checkpoint::read_training(state, format, "").map(|(_, _, p)| p.iteration).unwrap_or(0)
 }

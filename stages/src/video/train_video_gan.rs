@@ -24,7 +24,6 @@ use std::sync::Arc;
 use arrow::array::{ArrayRef, AsArray, Float64Array, UInt64Array};
 use arrow::datatypes::{DataType, Field, Float64Type, Schema, UInt64Type};
 use arrow::record_batch::RecordBatch;
-use engine::artifact::{parquet_to_table, table_to_parquet};
 use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -35,7 +34,7 @@ use video::model::{Architecture, ModelKind};
 use super::frames::FRAMES;
 use super::sequences;
 use crate::artifacts::{CHECKPOINT, LOG};
-use crate::training::{DeviceKind, EngineHost};
+use crate::training::{log_from_parquet, log_to_parquet, DeviceKind, EngineHost};
 
 /// The `train_video_gan` kind.
 pub struct TrainVideoGan;
@@ -332,13 +331,11 @@ impl Training<StageError> for Run<'_> {
     }
 
     fn encode_log(&self, rows: &[LogRow]) -> Result<Vec<u8>, StageError> {
-        let t = log_table(rows).map_err(StageError::other)?;
-        table_to_parquet(&t, &LOG).map_err(StageError::other)
+        log_to_parquet(log_table(rows))
     }
 
     fn decode_log(&self, bytes: &[u8]) -> Result<Vec<LogRow>, String> {
-        let (t, _) = parquet_to_table(bytes.to_vec()).map_err(|e| e.to_string())?;
-        log_rows(&t)
+        log_rows(&log_from_parquet(bytes)?)
     }
 }
 

@@ -16,7 +16,6 @@ use arrow::datatypes::{
     DataType, Field, Float32Type, Float64Type, Schema, UInt16Type, UInt32Type, UInt64Type,
 };
 use arrow::record_batch::RecordBatch;
-use engine::artifact::{parquet_to_table, table_to_parquet};
 use engine::{
     Artifact, ArtifactType, Context, Form, Outputs, ParamError, Port, StageError, StageKind,
 };
@@ -35,7 +34,10 @@ use visuomotor::sim::task::TaskKind;
 use super::demos::{DemosView, DEMOS};
 use super::train_vaegan::{to_frame_set, AttentionName};
 use crate::artifacts::{CHECKPOINT, LOG};
-use crate::training::{DeviceKind, EngineHost};
+use crate::training::{
+    checkpoint_iteration, checkpoint_state, log_from_parquet, log_to_parquet, DeviceKind,
+    EngineHost,
+};
 
 pub const LATENTS: ArtifactType = ArtifactType { name: "latents", form: Form::Table, version: 1 };
 
@@ -401,15 +403,11 @@ impl Training<StageError> for Run<'_> {
     }
 
     fn decode(&self, bytes: &[u8]) -> Result<Vec<u8>, String> {
-        train::checkpoint::read_training(bytes, FORMAT, "")
-            .map(|_| bytes.to_vec())
-            .map_err(|e| e.to_string())
+        checkpoint_state(bytes, FORMAT)
     }
 
     fn state_iteration(state: &Vec<u8>) -> u64 {
-        train::checkpoint::read_training(state, FORMAT, "")
-            .map(|(_, _, p)| p.iteration)
-            .unwrap_or(0)
+        checkpoint_iteration(state, FORMAT)
     }
 
     fn restore(&mut self, state: Vec<u8>) -> Result<(), String> {
@@ -425,12 +423,11 @@ impl Training<StageError> for Run<'_> {
     }
 
     fn encode_log(&self, rows: &[(u64, f32)]) -> Result<Vec<u8>, StageError> {
-        table_to_parquet(&log_table(rows).map_err(StageError::other)?, &LOG)
-            .map_err(StageError::other)
+        log_to_parquet(log_table(rows))
     }
 
     fn decode_log(&self, bytes: &[u8]) -> Result<Vec<(u64, f32)>, String> {
-        let (t, _) = parquet_to_table(bytes.to_vec()).map_err(|e| e.to_string())?;
+        let t = log_from_parquet(bytes)?;
         if t.schema().fields() != log_table(&[]).map_err(|e| e.to_string())?.schema().fields() {
             return Err("its log has other columns".into());
         }

@@ -12,18 +12,21 @@ use std::sync::Arc;
 use arrow::array::{ArrayRef, AsArray, Float64Array, UInt64Array};
 use arrow::datatypes::{DataType, Field, Float64Type, Schema, UInt64Type};
 use arrow::record_batch::RecordBatch;
-use engine::artifact::{parquet_to_table, table_to_parquet};
 use engine::{Artifact, Context, Outputs, ParamError, Port, StageError, StageKind};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use train::driver::Training;
+use visuomotor::model::vaegan::checkpoint::FORMAT;
 use visuomotor::model::vaegan::data::FrameSet;
 use visuomotor::model::vaegan::{Gan, Losses, VaeGan, VaeGanConfig};
 use visuomotor::sim::objects::{Color, ObjectKind};
 
 use super::demos::{DemosView, DEMOS};
 use crate::artifacts::{CHECKPOINT, LOG};
-use crate::training::{DeviceKind, EngineHost};
+use crate::training::{
+    checkpoint_iteration, checkpoint_state, log_from_parquet, log_to_parquet, DeviceKind,
+    EngineHost,
+};
 
 /// The `train_vaegan` kind.
 pub struct TrainVaeGan;
@@ -306,15 +309,11 @@ impl Training<StageError> for Run<'_> {
     }
 
     fn decode(&self, bytes: &[u8]) -> Result<Vec<u8>, String> {
-        train::checkpoint::read_training(bytes, visuomotor::model::vaegan::checkpoint::FORMAT, "")
-            .map(|_| bytes.to_vec())
-            .map_err(|e| e.to_string())
+        checkpoint_state(bytes, FORMAT)
     }
 
     fn state_iteration(state: &Vec<u8>) -> u64 {
-        train::checkpoint::read_training(state, visuomotor::model::vaegan::checkpoint::FORMAT, "")
-            .map(|(_, _, p)| p.iteration)
-            .unwrap_or(0)
+        checkpoint_iteration(state, FORMAT)
     }
 
     fn restore(&mut self, state: Vec<u8>) -> Result<(), String> {
@@ -322,13 +321,11 @@ impl Training<StageError> for Run<'_> {
     }
 
     fn encode_log(&self, rows: &[LogRow]) -> Result<Vec<u8>, StageError> {
-        let t = log_table(rows).map_err(StageError::other)?;
-        table_to_parquet(&t, &LOG).map_err(StageError::other)
+        log_to_parquet(log_table(rows))
     }
 
     fn decode_log(&self, bytes: &[u8]) -> Result<Vec<LogRow>, String> {
-        let (t, _) = parquet_to_table(bytes.to_vec()).map_err(|e| e.to_string())?;
-        log_rows(&t)
+        log_rows(&log_from_parquet(bytes)?)
     }
 }
 
