@@ -50,6 +50,7 @@ pub fn registry() -> Registry {
     r.register::<visuomotor::train_vaegan::TrainVaeGan>();
     r.register::<visuomotor::motor::Encode>();
     r.register::<visuomotor::motor::TrainMotor>();
+    r.register::<visuomotor::rl_sampler::TrainRlSampler>();
     r.register::<visuomotor::evaluate_policy::EvaluatePolicy>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);

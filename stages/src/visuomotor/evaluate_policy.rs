@@ -20,6 +20,7 @@ use std::sync::Arc;
 use arrow::array::{ArrayRef, Float64Array, StringArray, UInt32Array};
 use arrow::datatypes::{DataType, Field, Schema};
 use arrow::record_batch::RecordBatch;
+use candle_core::Device;
 use engine::{
     Artifact, ArtifactType, Context, Form, Outputs, ParamError, Port, StageError, StageKind,
 };
@@ -28,12 +29,13 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use visuomotor::model::motor_train::MotorTrainer;
 use visuomotor::model::vaegan::VaeGan;
-use visuomotor::policy::LearnedPolicy;
+use visuomotor::policy::{motor_input_len, LearnedPolicy};
+use visuomotor::sampler::{Decision, Sampler, SamplerState, Sampling};
 use visuomotor::sim::expert::Expert;
 use visuomotor::sim::objects::{Color, ObjectKind};
 use visuomotor::sim::rng::{EpisodeKey, Purpose};
 use visuomotor::sim::runner::{run_episode, Condition, RunConfig};
-use visuomotor::sim::task::{draw_scene, TaskKind};
+use visuomotor::sim::task::{draw_scene, Scene, TaskKind};
 
 use super::pick_sim::{ObjectName, TaskName};
 use crate::artifacts::CHECKPOINT;
@@ -68,7 +70,7 @@ pub enum ConditionName {
 }
 
 impl ConditionName {
-    fn condition(self) -> Condition {
+    pub(super) fn condition(self) -> Condition {
         match self {
             ConditionName::Benign => Condition::Benign,
             ConditionName::Physical => Condition::Physical,
@@ -120,6 +122,11 @@ impl StageKind for EvaluatePolicy {
     const INPUTS: &'static [Port] = &[
         Port::optional("encoder", CHECKPOINT, "a train_vaegan checkpoint (learned policy)"),
         Port::optional("motor", CHECKPOINT, "a train_motor checkpoint (learned policy)"),
+        Port::optional(
+            "sampler",
+            CHECKPOINT,
+            "a train_rl_sampler checkpoint: the RL module decides when the mixture is sampled away from its mode",
+        ),
     ];
     const OUTPUTS: &'static [Port] = &[Port::new(
         "success",
@@ -155,34 +162,22 @@ impl StageKind for EvaluatePolicy {
 
     fn run(p: &Self::Params, ctx: &Context) -> Result<Outputs, StageError> {
         let device = p.device.device()?;
-        // The learned policy's networks, as bytes each episode decodes its own copy of.
         let learned = match p.policy {
             PolicyName::Expert => None,
-            PolicyName::Learned => {
-                let need = |port: &str| {
-                    ctx.optional_file(port).ok_or_else(|| {
-                        StageError::bad_input(
-                            port,
-                            "the learned policy needs it (or use `policy: expert`)",
-                        )
-                    })
-                };
-                let (enc, mot) = (need("encoder")?, need("motor")?);
-                let vaegan = VaeGan::from_bytes(enc, &device)
-                    .map_err(|e| StageError::bad_input("encoder", e.to_string()))?;
-                let motor = MotorTrainer::from_bytes(mot, &device)
-                    .map_err(|e| StageError::bad_input("motor", e.to_string()))?;
-                if motor.motor.config().input != vaegan.config.latent + visuomotor::policy::ONE_HOTS
-                {
-                    return Err(StageError::bad_input(
-                        "motor",
-                        "it was trained on latents of another size than the encoder's",
-                    ));
-                }
-                Some((enc, mot, vaegan.config.resolution))
-            }
+            PolicyName::Learned => Some(Learned::from_ports(ctx, &device)?),
         };
-        let resolution = learned.map_or(p.resolution as usize, |l| l.2);
+        let sampler = match ctx.optional_file("sampler") {
+            None => None,
+            Some(_) if learned.is_none() => {
+                return Err(StageError::bad_input("sampler", "the expert takes no sampler"));
+            }
+            Some(bytes) => Some(
+                SamplerState::from_bytes(bytes)
+                    .map_err(|e| StageError::bad_input("sampler", e.to_string()))?
+                    .sampler,
+            ),
+        };
+        let resolution = learned.as_ref().map_or(p.resolution as usize, |l| l.resolution);
         // Evaluation scenes come from their own seed, never the demonstrations' streams.
         let mut h = blake3::Hasher::new();
         h.update(b"pipeline/evaluate_policy/v1\0");
@@ -213,27 +208,12 @@ impl StageKind for EvaluatePolicy {
                     &mut key.stream(Purpose::Scene),
                 );
                 let config = RunConfig { resolution, condition, ..RunConfig::default() };
-                let success = match learned {
+                let success = match &learned {
                     None => {
                         let mut expert = Expert::new(scene.task, key.stream(Purpose::Expert));
                         run_episode(&scene, &key, &config, &mut expert).success
                     }
-                    Some((enc, mot, _)) => {
-                        let mut vaegan =
-                            VaeGan::from_bytes(enc, &device).map_err(StageError::other)?;
-                        let motor = MotorTrainer::from_bytes(mot, &device)
-                            .map_err(StageError::other)?
-                            .motor;
-                        let mut policy = LearnedPolicy::new(&mut vaegan, &motor, &scene.task)
-                            .map_err(StageError::other)?;
-                        let outcome = run_episode(&scene, &key, &config, &mut policy);
-                        if let Some(e) = policy.error {
-                            return Err(StageError::failed(format!(
-                                "the learned policy failed: {e}"
-                            )));
-                        }
-                        outcome.success
-                    }
+                    Some(nets) => nets.episode(&scene, &key, &config, sampler)?.0,
                 };
                 ctx.progress().advance(1);
                 Ok((c, colour, success))
@@ -245,6 +225,68 @@ impl StageKind for EvaluatePolicy {
         };
         let table = success_table(policy, &cells, &outcomes).map_err(StageError::other)?;
         Ok(Outputs::from([("success".to_string(), Artifact::Table(table))]))
+    }
+}
+
+/// The learned policy's networks, as the bytes each episode decodes its own copy of.
+pub(super) struct Learned<'a> {
+    encoder: &'a [u8],
+    motor: &'a [u8],
+    device: Device,
+    /// The encoder's image side.
+    pub resolution: usize,
+}
+
+impl<'a> Learned<'a> {
+    /// The networks of the `encoder` and `motor` input ports, checked to fit each other.
+    pub fn from_ports(ctx: &'a Context, device: &Device) -> Result<Self, StageError> {
+        let need = |port: &str| {
+            ctx.optional_file(port).ok_or_else(|| {
+                StageError::bad_input(port, "the learned policy needs it (or use `policy: expert`)")
+            })
+        };
+        let (encoder, motor) = (need("encoder")?, need("motor")?);
+        let vaegan = VaeGan::from_bytes(encoder, device)
+            .map_err(|e| StageError::bad_input("encoder", e.to_string()))?;
+        let trainer = MotorTrainer::from_bytes(motor, device)
+            .map_err(|e| StageError::bad_input("motor", e.to_string()))?;
+        let want = motor_input_len(vaegan.config.latent, trainer.proprioception);
+        if trainer.motor.config().input != want {
+            return Err(StageError::bad_input(
+                "motor",
+                "it was trained on latents of another size than the encoder's",
+            ));
+        }
+        let resolution = vaegan.config.resolution;
+        Ok(Self { encoder, motor, device: device.clone(), resolution })
+    }
+
+    /// One episode of `scene` with its own copy of the networks, the RL sampling module
+    /// acting when given (its stream [`Purpose::Sampler`] of `key`): success and the
+    /// sampler's decisions.
+    pub fn episode(
+        &self,
+        scene: &Scene,
+        key: &EpisodeKey,
+        config: &RunConfig,
+        sampler: Option<Sampler>,
+    ) -> Result<(bool, Vec<Decision>), StageError> {
+        let mut vaegan =
+            VaeGan::from_bytes(self.encoder, &self.device).map_err(StageError::other)?;
+        let trainer =
+            MotorTrainer::from_bytes(self.motor, &self.device).map_err(StageError::other)?;
+        let mut policy =
+            LearnedPolicy::new(&mut vaegan, &trainer.motor, trainer.proprioception, &scene.task)
+                .map_err(StageError::other)?;
+        if let Some(s) = sampler {
+            policy = policy.with_sampling(Sampling::new(s, key.stream(Purpose::Sampler)));
+        }
+        let outcome = run_episode(scene, key, config, &mut policy);
+        if let Some(e) = policy.error {
+            return Err(StageError::failed(format!("the learned policy failed: {e}")));
+        }
+        let decisions = policy.sampling.map(|s| s.decisions).unwrap_or_default();
+        Ok((outcome.success, decisions))
     }
 }
 

@@ -1,5 +1,5 @@
 //! The visuomotor family (`specs/visuomotor.md`, seed 001): the stage kinds `pick_sim`,
-//! `train_vaegan`, `encode`, `train_motor` and `evaluate_policy`, and the artifacts `demos`,
+//! `train_vaegan`, `encode`, `train_motor`, `train_rl_sampler` and `evaluate_policy`, and the artifacts `demos`,
 //! `latents` and `success`. The simulator itself lives in the `visuomotor` crate; these files are the
 //! adapters to tables.
 
@@ -7,6 +7,7 @@ pub mod demos;
 pub mod evaluate_policy;
 pub mod motor;
 pub mod pick_sim;
+pub mod rl_sampler;
 pub mod train_vaegan;
 
 /// What the visuomotor kinds' tests share: running a kind, and a small trained pipeline.

@@ -28,6 +28,7 @@ use visuomotor::model::net::Cell;
 use visuomotor::model::vaegan::data::FrameSet;
 use visuomotor::model::vaegan::layers::Pass;
 use visuomotor::model::vaegan::VaeGan;
+use visuomotor::policy::{motor_input, motor_input_len};
 use visuomotor::sim::objects::{Color, ObjectKind};
 use visuomotor::sim::task::TaskKind;
 
@@ -172,6 +173,11 @@ pub struct TrainMotorParams {
     pub window: usize,
     /// Past frames the `bilstm_attention` cell attends over.
     pub attention_window: usize,
+    /// Whether the network also reads the arm's joints at each frame and predicts their
+    /// change to the next frame (a robot's joint encoders). The spec's input is the latent
+    /// and the command only (`false`); without the joints the network must read the arm's
+    /// pose from the latent, and at this scale it does not (see the README).
+    pub proprioception: bool,
     /// Adam's learning rate (β₁ 0.9).
     pub lr: f64,
     pub iterations: u64,
@@ -191,6 +197,7 @@ impl Default for TrainMotorParams {
             dropout: 0.5,
             window: 20,
             attention_window: 8,
+            proprioception: true,
             lr: 1e-3,
             iterations: 1000,
             batch_size: 16,
@@ -211,7 +218,7 @@ impl TrainMotorParams {
 
     pub fn config(&self, latent: usize) -> MotorConfig {
         MotorConfig {
-            input: latent + ONE_HOTS,
+            input: motor_input_len(latent, self.proprioception),
             layers: self.layers,
             hidden: self.hidden,
             components: self.components,
@@ -225,7 +232,7 @@ impl TrainMotorParams {
 impl StageKind for TrainMotor {
     type Params = TrainMotorParams;
     const KIND: &'static str = "train_motor";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     const DOC: &'static str = "trains the motor network (LSTM + mixture density head) on latents and the demonstrations' joints";
     const INPUTS: &'static [Port] = &[
         Port::new("latents", LATENTS, "the frames' latents (encode)"),
@@ -264,14 +271,17 @@ impl StageKind for TrainMotor {
     }
 
     fn run(p: &Self::Params, ctx: &Context) -> Result<Outputs, StageError> {
-        let (data, latent) = sequences(ctx)?;
+        let (data, latent) = sequences(ctx, p.proprioception)?;
         let config = p.config(latent);
         let device = p.device.device()?;
         let mut trainer = match ctx.optional_file("resume") {
             Some(bytes) => {
                 let t = MotorTrainer::from_bytes(bytes, &device)
                     .map_err(|e| StageError::bad_input("resume", e.to_string()))?;
-                if t.motor.config() != config || t.motor.cell() != p.cell() || t.window != p.window
+                if t.motor.config() != config
+                    || t.motor.cell() != p.cell()
+                    || t.window != p.window
+                    || t.proprioception != p.proprioception
                 {
                     return Err(StageError::bad_input(
                         "resume",
@@ -281,7 +291,8 @@ impl StageKind for TrainMotor {
                 t
             }
             None => MotorTrainer::new(config, p.cell(), p.window, p.lr, ctx.seed(), &device)
-                .map_err(StageError::other)?,
+                .map_err(StageError::other)?
+                .with_proprioception(p.proprioception),
         };
         let mut run = Run { trainer: &mut trainer, data: &data, batch_size: p.batch_size };
         let rows = train::driver::drive(&mut run, p.iterations, &EngineHost(ctx))?;
@@ -295,15 +306,19 @@ impl StageKind for TrainMotor {
 
 /// The training sequences of the `latents` and `demos` inputs (rows in the same order) and the
 /// latent's size.
-fn sequences(ctx: &Context) -> Result<(Vec<Sequence>, usize), StageError> {
+fn sequences(ctx: &Context, proprioception: bool) -> Result<(Vec<Sequence>, usize), StageError> {
     let lat = ctx.table("latents")?;
     let view = DemosView::new(ctx.table("demos")?)
         .map_err(|e| StageError::bad_input("demos", e.to_string()))?;
-    to_sequences(lat, &view).map_err(|e| StageError::bad_input("latents", e))
+    to_sequences(lat, &view, proprioception).map_err(|e| StageError::bad_input("latents", e))
 }
 
 /// [`sequences`] of read tables.
-pub fn to_sequences(lat: &RecordBatch, view: &DemosView) -> Result<(Vec<Sequence>, usize), String> {
+pub fn to_sequences(
+    lat: &RecordBatch,
+    view: &DemosView,
+    proprioception: bool,
+) -> Result<(Vec<Sequence>, usize), String> {
     let col =
         |name: &str| lat.column_by_name(name).ok_or_else(|| format!("missing column `{name}`"));
     let ids = col("demo_id")?.as_primitive_opt::<UInt32Type>().ok_or("`demo_id` is not uint32")?;
@@ -320,10 +335,17 @@ pub fn to_sequences(lat: &RecordBatch, view: &DemosView) -> Result<(Vec<Sequence
     let flush =
         |inputs: &mut Vec<Vec<f32>>, joints: &mut Vec<[f32; 7]>, out: &mut Vec<Sequence>| {
             if inputs.len() >= 2 {
-                out.push(Sequence {
-                    inputs: inputs[..inputs.len() - 1].to_vec(),
-                    targets: joints[1..].to_vec(),
-                });
+                let targets = joints
+                    .windows(2)
+                    .map(|w| {
+                        if proprioception {
+                            std::array::from_fn(|k| w[1][k] - w[0][k])
+                        } else {
+                            w[1]
+                        }
+                    })
+                    .collect();
+                out.push(Sequence { inputs: inputs[..inputs.len() - 1].to_vec(), targets });
             }
             inputs.clear();
             joints.clear();
@@ -343,7 +365,7 @@ pub fn to_sequences(lat: &RecordBatch, view: &DemosView) -> Result<(Vec<Sequence
             flush(&mut inputs, &mut joints, &mut out);
             current = Some(view.demo_id(row));
         }
-        let mut x = values.values()[row * latent..(row + 1) * latent].to_vec();
+        let z = &values.values()[row * latent..(row + 1) * latent];
         let task = TaskKind::from_name(view.task(row))
             .ok_or_else(|| format!("row {row}: unknown task `{}`", view.task(row)))?;
         let object = ObjectKind::from_name(view.object(row))
@@ -351,9 +373,9 @@ pub fn to_sequences(lat: &RecordBatch, view: &DemosView) -> Result<(Vec<Sequence
         let colour = Color::from_name(view.colour(row))
             .ok_or_else(|| format!("row {row}: unknown colour"))?;
         let hot = visuomotor::policy::one_hots_of(task, object, colour);
-        x.extend_from_slice(&hot);
-        inputs.push(x);
-        joints.push(view.joints(row));
+        let now = view.joints(row);
+        inputs.push(motor_input(z, proprioception.then_some(&now), &hot));
+        joints.push(now);
     }
     flush(&mut inputs, &mut joints, &mut out);
     if out.is_empty() {
@@ -415,6 +437,7 @@ impl Training<StageError> for Run<'_> {
         let t = MotorTrainer::from_bytes(&state, &device).map_err(|e| e.to_string())?;
         if t.motor.config() != self.trainer.motor.config()
             || t.motor.cell() != self.trainer.motor.cell()
+            || t.proprioception != self.trainer.proprioception
         {
             return Err("the saved state is of another network".into());
         }
@@ -501,14 +524,24 @@ mod tests {
         assert_eq!(bytes(&resumed["checkpoint"]), bytes(&whole["checkpoint"]));
         let t = MotorTrainer::from_bytes(&bytes(&whole["checkpoint"]), &candle_core::Device::Cpu)
             .unwrap();
-        assert_eq!((t.step, t.motor.config().input), (4, 6 + ONE_HOTS));
+        assert_eq!((t.step, t.motor.config().input, t.proprioception), (4, 6 + 7 + ONE_HOTS, true));
+        // Without proprioception the network reads the latent and the command only.
+        let mut spec = small(1);
+        spec["proprioception"] = json!(false);
+        let out = run("train_motor", spec, inputs(None)).unwrap();
+        let t = MotorTrainer::from_bytes(&bytes(&out["checkpoint"]), &candle_core::Device::Cpu)
+            .unwrap();
+        assert_eq!((t.motor.config().input, t.proprioception), (6 + ONE_HOTS, false));
+        // A checkpoint of the other kind of input is not resumed.
+        let e = run("train_motor", small(2), inputs(Some(out["checkpoint"].clone()))).unwrap_err();
+        assert!(e.to_string().contains("differs"), "{e}");
     }
 
     #[test]
     fn sequences_pair_each_frame_with_the_next_joints_and_mismatches_are_refused() {
         let (demos, _, latents) = pipeline();
         let view = DemosView::new(table(&demos)).unwrap();
-        let (seqs, latent) = to_sequences(table(&latents), &view).unwrap();
+        let (seqs, latent) = to_sequences(table(&latents), &view, false).unwrap();
         assert_eq!((seqs.len(), latent), (2, 6));
         let frames = (0..view.len()).filter(|&r| view.demo_id(r) == view.demo_id(0)).count();
         assert_eq!(seqs[0].targets.len(), frames - 1);
@@ -517,11 +550,19 @@ mod tests {
         let x = &seqs[0].inputs[0];
         assert_eq!(x.len(), 6 + ONE_HOTS);
         assert_eq!(x[6..].iter().sum::<f32>(), 3.0);
+        // With proprioception: the frame's joints after the latent, and their change as target.
+        let (own, _) = to_sequences(table(&latents), &view, true).unwrap();
+        let (j0, j1) = (view.joints(0), view.joints(1));
+        assert_eq!(own[0].inputs[0][..6], x[..6]);
+        assert_eq!(own[0].inputs[0][6..13], j0);
+        assert_eq!(own[0].inputs[0][13..], x[6..]);
+        assert_eq!(own[0].targets[0], std::array::from_fn::<f32, 7, _>(|k| j1[k] - j0[k]));
+        assert!(own[0].targets[0].iter().any(|&d| d != 0.0));
         // Latents of a reordered table are refused with the row.
         let l = table(&latents);
         let idx = arrow::array::UInt32Array::from_iter_values((0..l.num_rows() as u32).rev());
         let reversed = arrow::compute::take_record_batch(l, &idx).unwrap();
-        let e = to_sequences(&reversed, &view).unwrap_err();
+        let e = to_sequences(&reversed, &view, true).unwrap_err();
         assert!(e.starts_with("row 0:"), "{e}");
         let e = TrainMotor::validate(&TrainMotorParams {
             cell: CellName::BilstmAttention,

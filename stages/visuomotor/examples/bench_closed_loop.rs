@@ -52,7 +52,8 @@ fn main() {
     let t = Instant::now();
     for id in 0..episodes {
         let (s, key) = scene(id);
-        let mut policy = LearnedPolicy::new(&mut vaegan, &motor, &s.task).expect("matching sizes");
+        let mut policy =
+            LearnedPolicy::new(&mut vaegan, &motor, false, &s.task).expect("matching sizes");
         run_episode(&s, &key, &config, &mut policy);
         assert!(policy.error.is_none(), "{:?}", policy.error);
     }

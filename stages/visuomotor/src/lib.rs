@@ -8,10 +8,14 @@
 //!   mixture density network's negative log-likelihood, spectral normalization and the
 //!   self-attention block.
 //! - [`sim`]: `pick_sim`, its tasks, scripted expert and closed-loop runs.
+//! - [`model`]: the VAE-GAN, the motor network and their training; [`policy`]: both acting in
+//!   the loop; [`sampler`]: the RL sampling module that decides when the motor network's
+//!   mixture is sampled away from its mode.
 
 pub mod model;
 pub mod nn;
 pub mod policy;
+pub mod sampler;
 pub mod sim;
 #[cfg(test)]
 mod testing;

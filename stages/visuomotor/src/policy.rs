@@ -3,7 +3,9 @@
 //! command's task, object and colour one-hots through one step of the motor network, and the
 //! mean of the mixture's most probable component is the next frame's joint targets.
 //!
-//! The policy reads only the image and the command, never the world state.
+//! The policy reads only the image and the command, never the world state; a motor network
+//! trained with proprioception also reads the arm's joints at the frame (as a robot reads its
+//! encoders) and gives the change to the next frame's targets.
 
 use candle_core::{Device, Result, Tensor};
 
@@ -11,6 +13,7 @@ use crate::model::net::{MotorNet, Rollout};
 use crate::model::vaegan::data::FrameSet;
 use crate::model::vaegan::layers::Pass;
 use crate::model::vaegan::VaeGan;
+use crate::sampler::Sampling;
 use crate::sim::arm::Joints;
 use crate::sim::objects::{Color, ObjectKind};
 use crate::sim::runner::{Observation, Policy};
@@ -34,45 +37,106 @@ pub fn one_hots_of(kind: TaskKind, object: ObjectKind, colour: Color) -> [f32; O
     hot
 }
 
+/// The motor network's input at one frame: the latent `z`, then the arm's joints when it reads
+/// them (proprioception), then the command's one-hots. Training data and the policy in the
+/// loop both build it here.
+pub fn motor_input(z: &[f32], joints: Option<&Joints>, hot: &[f32; ONE_HOTS]) -> Vec<f32> {
+    let mut x = Vec::with_capacity(z.len() + 7 + ONE_HOTS);
+    x.extend_from_slice(z);
+    if let Some(j) = joints {
+        x.extend_from_slice(j);
+    }
+    x.extend_from_slice(hot);
+    x
+}
+
+/// Values of [`motor_input`] for a latent of `latent` values.
+pub fn motor_input_len(latent: usize, proprioception: bool) -> usize {
+    latent + if proprioception { 7 } else { 0 } + ONE_HOTS
+}
+
 /// Encoder and motor network acting in the loop for one episode's task.
 pub struct LearnedPolicy<'a> {
     pub vaegan: &'a mut VaeGan,
     pub motor: &'a MotorNet,
     hot: [f32; ONE_HOTS],
+    /// Whether the motor network reads the joints and predicts their change.
+    proprioception: bool,
     /// The encoder's command input: object then colour one-hots.
     encoder_hot: Tensor,
     memory: Rollout,
     device: Device,
+    /// The RL sampling module, when it acts (else every frame takes the mixture's mode).
+    pub sampling: Option<Sampling>,
     /// The first error of the episode (the arm then holds still).
     pub error: Option<String>,
 }
 
 impl<'a> LearnedPolicy<'a> {
-    pub fn new(vaegan: &'a mut VaeGan, motor: &'a MotorNet, task: &Task) -> Result<Self> {
+    /// The policy of `vaegan`'s encoder and `motor` (trained with `proprioception` or not)
+    /// for `task`.
+    pub fn new(
+        vaegan: &'a mut VaeGan,
+        motor: &'a MotorNet,
+        proprioception: bool,
+        task: &Task,
+    ) -> Result<Self> {
         let device = vaegan.opt_eg.vars[0].1.device().clone();
         let hot = one_hots(task);
         let t = TaskKind::ALL.len();
         let encoder_hot = Tensor::from_vec(hot[t..].to_vec(), (1, ONE_HOTS - t), &device)?;
-        if motor.config().input != vaegan.config.latent + ONE_HOTS {
+        let want = motor_input_len(vaegan.config.latent, proprioception);
+        if motor.config().input != want {
             candle_core::bail!(
-                "the motor network takes {} inputs, the encoder gives {} + {ONE_HOTS}",
+                "the motor network takes {} inputs, the encoder and command give {want}",
                 motor.config().input,
-                vaegan.config.latent
             );
         }
         let memory = motor.rollout(1)?;
-        Ok(Self { vaegan, motor, hot, encoder_hot, memory, device, error: None })
+        Ok(Self {
+            vaegan,
+            motor,
+            hot,
+            proprioception,
+            encoder_hot,
+            memory,
+            device,
+            sampling: None,
+            error: None,
+        })
+    }
+
+    /// The same policy with the RL sampling module deciding each frame's component.
+    pub fn with_sampling(self, sampling: Sampling) -> Self {
+        Self { sampling: Some(sampling), ..self }
     }
 
     fn next(&mut self, obs: &Observation) -> Result<Joints> {
         let s = self.vaegan.config.resolution;
         let frame = FrameSet::to_tensor(obs.image, 1, s, &self.device)?;
         let (mu, _) = self.vaegan.encoder.forward(&frame, &self.encoder_hot, Pass::EVAL)?;
-        let hot = Tensor::from_vec(self.hot.to_vec(), (1, ONE_HOTS), &self.device)?;
-        let x = Tensor::cat(&[&mu, &hot], 1)?;
-        let joints =
-            self.motor.step(&x, &mut self.memory)?.mode()?.flatten_all()?.to_vec1::<f32>()?;
-        joints.try_into().map_err(|_| candle_core::Error::msg("the motor network gives 7 joints"))
+        let z = mu.flatten_all()?.to_vec1::<f32>()?;
+        let own = self.proprioception.then_some(&obs.joints);
+        let x = motor_input(&z, own, &self.hot);
+        let x = Tensor::from_vec(x, (1, self.motor.config().input), &self.device)?;
+        let mixture = self.motor.step(&x, &mut self.memory)?;
+        let out = match self.sampling.as_mut() {
+            None => mixture.mode()?.flatten_all()?.to_vec1::<f32>()?,
+            Some(sampling) => {
+                let weights = candle_nn::ops::softmax_last_dim(&mixture.logits)?;
+                let k = sampling.choose(&z, &weights.flatten_all()?.to_vec1::<f32>()?);
+                mixture.means.get(0)?.get(k)?.to_vec1::<f32>()?
+            }
+        };
+        let mut joints: Joints = out
+            .try_into()
+            .map_err(|_| candle_core::Error::msg("the motor network gives 7 joints"))?;
+        if self.proprioception {
+            for (j, now) in joints.iter_mut().zip(obs.joints) {
+                *j += now;
+            }
+        }
+        Ok(joints)
     }
 }
 

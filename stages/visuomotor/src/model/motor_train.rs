@@ -14,7 +14,8 @@ use super::net::{Cell, MotorNet};
 pub const FORMAT: &str = "pipeline-motor/1";
 
 /// One demonstration: `inputs[t]` the network's input at frame t and `targets[t]` the joints
-/// of frame t + 1 (the targets commanded at t), for t < len − 1.
+/// of frame t + 1 (the targets commanded at t), for t < len − 1; with
+/// [`MotorTrainer::proprioception`], the change from frame t's joints to them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sequence {
     pub inputs: Vec<Vec<f32>>,
@@ -29,6 +30,10 @@ pub struct MotorTrainer {
     pub step: u64,
     /// Steps per training window.
     pub window: usize,
+    /// Whether the input also holds the arm's joints at the frame (after the latent) and the
+    /// network predicts the change to the next frame's joints rather than the joints
+    /// themselves (see [`crate::policy::motor_input`]).
+    pub proprioception: bool,
 }
 
 impl MotorTrainer {
@@ -48,7 +53,12 @@ impl MotorTrainer {
         let mut init = Init::new(seed, device);
         let motor = MotorNet::new(&mut init, config, cell)?;
         let adam = Adam::new(init.vars, AdamConfig { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 })?;
-        Ok(Self { motor, adam, seed, step: 0, window })
+        Ok(Self { motor, adam, seed, step: 0, window, proprioception: false })
+    }
+
+    /// The same trainer reading the arm's joints (see [`Self::proprioception`]).
+    pub fn with_proprioception(self, proprioception: bool) -> Self {
+        Self { proprioception, ..self }
     }
 
     /// A batch of `batch` windows: sequences drawn from the stream `("motor/batch", step)`, each
@@ -114,6 +124,7 @@ impl MotorTrainer {
             ("window", self.window.to_string()),
             ("lr", self.adam.config.lr.to_bits().to_string()),
             ("cell", self.motor.cell().to_text()),
+            ("proprioception", self.proprioception.to_string()),
         ];
         checkpoint::write_training(
             &tensors,
@@ -134,7 +145,16 @@ impl MotorTrainer {
         let text = checkpoint::meta(&meta, "cell")?;
         let cell = Cell::from_text(text)
             .ok_or_else(|| train::Error::Checkpoint(format!("unknown cell `{text}`")))?;
-        let mut t = Self::new(config, cell, window, lr, progress.seed, device)?;
+        // Absent in checkpoints from before the option: the latent and command only.
+        let proprioception = match meta.get("proprioception").map(String::as_str) {
+            None | Some("false") => false,
+            Some("true") => true,
+            Some(other) => {
+                return Err(train::Error::Checkpoint(format!("proprioception `{other}`")));
+            }
+        };
+        let mut t = Self::new(config, cell, window, lr, progress.seed, device)?
+            .with_proprioception(proprioception);
         let what = "this configuration";
         for (name, var) in &t.adam.vars {
             var.set(&checkpoint::take(&tensors, name, var.dims(), var.device(), what)?)?;

@@ -19,6 +19,8 @@ pub enum Purpose {
     Condition,
     /// How a disturbance acts.
     Disturbance,
+    /// The RL sampling module's decisions.
+    Sampler,
 }
 
 impl Purpose {
@@ -29,6 +31,7 @@ impl Purpose {
             Purpose::Noise => "noise",
             Purpose::Condition => "condition",
             Purpose::Disturbance => "disturbance",
+            Purpose::Sampler => "sampler",
         }
     }
 }
