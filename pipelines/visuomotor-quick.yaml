@@ -2,14 +2,14 @@
 # expert demonstrations in pick_sim, the VAE-GAN (sagan) with the teacher's attention and
 # without it (the baseline), the latents of every frame, the motor network on each, and
 # closed-loop success of the learned policies (with and without attention, and the BiLSTM
-# variant) and of the scripted expert (the reference) per task, object and condition.
+# variant, and with the RL sampling module) and of the scripted expert (the reference) per
+# task, object and condition.
 #
 #   pipeline run pipelines/visuomotor-quick.yaml     # results in results/visuomotor-quick/
 #   pipeline run pipelines/visuomotor-quick.yaml     # again: nothing runs
 #
 # Far smaller than the seed: one demonstration per task, object and colour (60 of 40 frames)
-# at 32×32, the networks at a quarter of the spec's channels, a few hundred iterations. Not
-# yet here: the RL sampling module and the figures.
+# at 32×32, the networks at a quarter of the spec's channels, a few hundred iterations.
 name: visuomotor-quick
 seed: 1
 stages:
@@ -48,9 +48,20 @@ stages:
     inputs: { latents: latents_none.latents, demos: demos.demos }
     with: { iterations: 300, batch_size: 16, window: 20 }
 
+  sampler:
+    # The RL sampling module: REINFORCE on when to sample the mixture away from its mode,
+    # in episodes with a physical disturbance.
+    kind: train_rl_sampler
+    inputs: { encoder: vaegan.checkpoint, motor: motor.checkpoint }
+    with: { iterations: 10, episodes: 12 }
+
   success:
     kind: evaluate_policy
     inputs: { encoder: vaegan.checkpoint, motor: motor.checkpoint }
+    with: { episodes: 5 }
+  success_rl:
+    kind: evaluate_policy
+    inputs: { encoder: vaegan.checkpoint, motor: motor.checkpoint, sampler: sampler.checkpoint }
     with: { episodes: 5 }
   success_bilstm:
     kind: evaluate_policy
@@ -67,9 +78,11 @@ stages:
 outputs:
   success.success: results/visuomotor-quick/success_teacher.parquet
   success_bilstm.success: results/visuomotor-quick/success_bilstm.parquet
+  success_rl.success: results/visuomotor-quick/success_rl.parquet
   success_none.success: results/visuomotor-quick/success_none.parquet
   success_expert.success: results/visuomotor-quick/success_expert.parquet
   vaegan.log: results/visuomotor-quick/log_vaegan.parquet
   vaegan_none.log: results/visuomotor-quick/log_vaegan_none.parquet
   motor.log: results/visuomotor-quick/log_motor.parquet
   motor_none.log: results/visuomotor-quick/log_motor_none.parquet
+  sampler.log: results/visuomotor-quick/log_sampler.parquet

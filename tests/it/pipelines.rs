@@ -33,7 +33,8 @@ fn every_shipped_pipeline_checks() {
             "video-data.yaml",
             "video-quick.yaml",
             "video.yaml",
-            "visuomotor-quick.yaml"
+            "visuomotor-quick.yaml",
+            "visuomotor.yaml"
         ]
     );
     // The pipelines of recorded experiments that are not a shipped file with `--set`.
@@ -417,7 +418,10 @@ fn tiny_visuomotor_quick_pipeline_runs_end_to_end_twice() {
                 .map(|kv| format!("{stage}.{kv}")),
         );
     }
-    for stage in ["success", "success_none", "success_bilstm", "success_expert"] {
+    sets.extend(
+        ["sampler.iterations=1", "sampler.episodes=2", "sampler.objects=[box]"].map(String::from),
+    );
+    for stage in ["success", "success_none", "success_bilstm", "success_rl", "success_expert"] {
         sets.extend(
             ["episodes=1", "tasks=[pick]", "objects=[box]", "conditions=[benign, physical]"]
                 .map(|kv| format!("{stage}.{kv}")),
@@ -434,9 +438,12 @@ fn tiny_visuomotor_quick_pipeline_runs_end_to_end_twice() {
     assert_eq!(second.code, 0, "{}", second.stderr);
     assert!(second.with_status("ran").is_empty(), "second run: {}", second.stdout);
     use arrow::array::AsArray;
-    for (name, policy) in
-        [("success_teacher", "learned"), ("success_none", "learned"), ("success_expert", "expert")]
-    {
+    for (name, policy) in [
+        ("success_teacher", "learned"),
+        ("success_none", "learned"),
+        ("success_rl", "learned"),
+        ("success_expert", "expert"),
+    ] {
         let t = read_table(&p.join(&format!("results/visuomotor-quick/{name}.parquet")));
         // One task, one object, two conditions, one episode (one colour) each.
         assert_eq!(t.num_rows(), 2, "{name}");

@@ -241,14 +241,14 @@ mod tests {
         let s = Sampler { weights: [0.3, -1.2, 2.0] };
         for d in [decision([1.0, 0.4, 0.7], true), decision([1.0, 2.5, 0.1], false)] {
             let g = s.grad_log_prob(&d);
-            for k in 0..FEATURES {
+            for (k, gk) in g.iter().enumerate() {
                 let h = 1e-3f32;
                 let mut up = s;
                 up.weights[k] += h;
                 let mut down = s;
                 down.weights[k] -= h;
                 let fd = (up.log_prob(&d) - down.log_prob(&d)) / (2.0 * h as f64);
-                assert!((fd - g[k]).abs() < 1e-4, "feature {k}: {fd} vs {}", g[k]);
+                assert!((fd - gk).abs() < 1e-4, "feature {k}: {fd} vs {gk}");
             }
         }
     }
