@@ -89,7 +89,9 @@ pub struct EvaluatePolicyParams {
     pub conditions: Vec<ConditionName>,
     /// Episodes per task, object and condition.
     pub episodes: u32,
+    /// Tasks evaluated: `pick`, `push`.
     pub tasks: Vec<TaskName>,
+    /// Target objects evaluated (episode k of a cell uses colour k mod 5).
     pub objects: Vec<ObjectName>,
     /// Distractors per scene, [min, max].
     pub distractors: [u32; 2],
@@ -139,21 +141,7 @@ impl StageKind for EvaluatePolicy {
     }
 
     fn validate(p: &Self::Params) -> Result<(), ParamError> {
-        if p.episodes == 0 {
-            return Err(ParamError::new("episodes", "must be at least 1"));
-        }
-        for (path, empty) in [
-            ("conditions", p.conditions.is_empty()),
-            ("tasks", p.tasks.is_empty()),
-            ("objects", p.objects.is_empty()),
-        ] {
-            if empty {
-                return Err(ParamError::new(path, "must name at least one"));
-            }
-        }
-        if p.distractors[0] > p.distractors[1] || p.distractors[1] > 3 {
-            return Err(ParamError::new("distractors", "must be [min, max] with min ≤ max ≤ 3"));
-        }
+        validate_episodes(p.episodes, &p.conditions, &p.tasks, &p.objects, p.distractors)?;
         if p.resolution < 16 || p.resolution > 256 || p.resolution % 4 != 0 {
             return Err(ParamError::new("resolution", "must be a multiple of 4 from 16 to 256"));
         }
@@ -226,6 +214,33 @@ impl StageKind for EvaluatePolicy {
         let table = success_table(policy, &cells, &outcomes).map_err(StageError::other)?;
         Ok(Outputs::from([("success".to_string(), Artifact::Table(table))]))
     }
+}
+
+/// The checks of what closed-loop episodes run (`evaluate_policy`, `train_rl_sampler`): at
+/// least one episode, condition, task and object, and 0 ≤ min ≤ max ≤ 3 distractors.
+pub(super) fn validate_episodes(
+    episodes: u32,
+    conditions: &[ConditionName],
+    tasks: &[TaskName],
+    objects: &[ObjectName],
+    distractors: [u32; 2],
+) -> Result<(), ParamError> {
+    if episodes == 0 {
+        return Err(ParamError::new("episodes", "must be at least 1"));
+    }
+    for (path, empty) in [
+        ("conditions", conditions.is_empty()),
+        ("tasks", tasks.is_empty()),
+        ("objects", objects.is_empty()),
+    ] {
+        if empty {
+            return Err(ParamError::new(path, "must name at least one"));
+        }
+    }
+    if distractors[0] > distractors[1] || distractors[1] > 3 {
+        return Err(ParamError::new("distractors", "must be [min, max] with min ≤ max ≤ 3"));
+    }
+    Ok(())
 }
 
 /// The learned policy's networks, as the bytes each episode decodes its own copy of.

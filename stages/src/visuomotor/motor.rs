@@ -180,6 +180,7 @@ pub struct TrainMotorParams {
     pub proprioception: bool,
     /// Adam's learning rate (β₁ 0.9).
     pub lr: f64,
+    /// Training iterations (more iterations when resuming).
     pub iterations: u64,
     /// Windows per batch.
     pub batch_size: usize,

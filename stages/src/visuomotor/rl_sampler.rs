@@ -33,7 +33,7 @@ use visuomotor::sim::rng::{EpisodeKey, Purpose};
 use visuomotor::sim::runner::RunConfig;
 use visuomotor::sim::task::draw_scene;
 
-use super::evaluate_policy::{ConditionName, Learned};
+use super::evaluate_policy::{validate_episodes, ConditionName, Learned};
 use super::pick_sim::{ObjectName, TaskName};
 use crate::artifacts::{CHECKPOINT, LOG};
 use crate::training::{
@@ -48,6 +48,7 @@ pub struct TrainRlSampler;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainRlSamplerParams {
+    /// REINFORCE updates (more when resuming).
     pub iterations: u64,
     /// Episodes per iteration (the REINFORCE batch).
     pub episodes: u32,
@@ -59,7 +60,9 @@ pub struct TrainRlSamplerParams {
     pub baseline_decay: f64,
     /// Conditions the episodes cycle through (disturbances are what the module is for).
     pub conditions: Vec<ConditionName>,
+    /// Tasks the episodes cycle through.
     pub tasks: Vec<TaskName>,
+    /// Target objects the episodes cycle through (colours cycle through all five).
     pub objects: Vec<ObjectName>,
     /// Distractors per scene, [min, max].
     pub distractors: [u32; 2],
@@ -104,9 +107,6 @@ impl StageKind for TrainRlSampler {
     }
 
     fn validate(p: &Self::Params) -> Result<(), ParamError> {
-        if p.episodes == 0 {
-            return Err(ParamError::new("episodes", "must be at least 1"));
-        }
         if !(p.lr.is_finite() && p.lr > 0.0) {
             return Err(ParamError::new("lr", "must be a positive number"));
         }
@@ -116,18 +116,7 @@ impl StageKind for TrainRlSampler {
         if !(0.0..1.0).contains(&p.baseline_decay) {
             return Err(ParamError::new("baseline_decay", "must be in [0, 1)"));
         }
-        for (path, empty) in [
-            ("conditions", p.conditions.is_empty()),
-            ("tasks", p.tasks.is_empty()),
-            ("objects", p.objects.is_empty()),
-        ] {
-            if empty {
-                return Err(ParamError::new(path, "must name at least one"));
-            }
-        }
-        if p.distractors[0] > p.distractors[1] || p.distractors[1] > 3 {
-            return Err(ParamError::new("distractors", "must be [min, max] with min ≤ max ≤ 3"));
-        }
+        validate_episodes(p.episodes, &p.conditions, &p.tasks, &p.objects, p.distractors)?;
         p.device.validate("device")
     }
 

@@ -7,8 +7,9 @@
 //! Prints one JSON object.
 //!
 //! `cargo run --release --example oracle_motor -- [demos per pair] [iterations] [episodes]
-//! [dropout] [trim]`: defaults 2, 1000, 24, 0.5 (the spec's), 0; with trim 1 the trailing
-//! frames where the expert's arm holds still are dropped from training, but two.
+//! [dropout] [trim] [mean]`: defaults 2, 1000, 24, 0.5 (the spec's), 0, 0; with trim 1 the
+//! trailing frames where the expert's arm holds still are dropped from training, but two; with
+//! mean 1 the network acts on the mixture's mean instead of its most probable component's.
 
 use candle_core::{Device, Tensor};
 use visuomotor::model::motor::MotorConfig;
@@ -19,9 +20,9 @@ use visuomotor::sim::arm::Joints;
 use visuomotor::sim::attention::{segmentation, CELLS};
 use visuomotor::sim::expert::Expert;
 use visuomotor::sim::objects::{Color, ObjectKind};
-use visuomotor::sim::rng::{EpisodeKey, Purpose};
+use visuomotor::sim::rng::Purpose;
 use visuomotor::sim::runner::{run_episode, Observation, Policy, RunConfig};
-use visuomotor::sim::task::{draw_scene, Scene, TaskKind};
+use visuomotor::sim::task::{cycled_scene, Scene, TaskKind};
 use visuomotor::sim::{demo_specs, demos, Demo, DemoConfig};
 
 const POOL: usize = 7;
@@ -53,6 +54,8 @@ struct Oracle<'a> {
     expert: Expert,
     /// Per frame: the network's change, the expert's.
     changes: Vec<(f32, f32)>,
+    /// Act on the mixture's mean instead of its mode.
+    mean: bool,
 }
 
 impl Policy for Oracle<'_> {
@@ -62,7 +65,13 @@ impl Policy for Oracle<'_> {
         let width = self.trainer.motor.config().input;
         let x = Tensor::from_vec(x, (1, width), &Device::Cpu).expect("the input");
         let mixture = self.trainer.motor.step(&x, &mut self.memory).expect("a step");
-        let d = mixture.mode().and_then(|m| m.flatten_all()?.to_vec1::<f32>()).expect("the mode");
+        let d = if self.mean {
+            let w = candle_nn::ops::softmax_last_dim(&mixture.logits).expect("the weights");
+            let m = w.unsqueeze(2).and_then(|w| w.broadcast_mul(&mixture.means)?.sum(1));
+            m.and_then(|m| m.flatten_all()?.to_vec1::<f32>()).expect("the mean")
+        } else {
+            mixture.mode().and_then(|m| m.flatten_all()?.to_vec1::<f32>()).expect("the mode")
+        };
         let next: Joints = std::array::from_fn(|k| obs.joints[k] + d[k]);
         let wanted = self.expert.act(obs);
         self.changes.push((change(&obs.joints, &next), change(&obs.joints, &wanted)));
@@ -101,6 +110,7 @@ fn main() {
     let episodes = arg(2, 24.0) as u32;
     let dropout = arg(3, 0.5);
     let trim = arg(4, 0.0) != 0.0;
+    let mean = arg(5, 0.0) != 0.0;
     let config = DemoConfig { resolution: 32, ..DemoConfig::default() };
     let specs = demo_specs(&TaskKind::ALL, &ObjectKind::ALL, &Color::ALL, per_pair);
     let made = demos(&config, 1, &specs);
@@ -118,17 +128,14 @@ fn main() {
     let mut successes = [0u32; 2];
     let mut sums = vec![(0f32, 0f32); run.length];
     for id in 0..episodes {
-        let key = EpisodeKey { seed: 77, id, attempt: 0 };
-        let kind = TaskKind::ALL[id as usize % 2];
-        let object = ObjectKind::ALL[(id as usize / 2) % 6];
-        let colour = Color::ALL[id as usize % 5];
-        let scene = draw_scene(kind, object, colour, [1, 3], &mut key.stream(Purpose::Scene));
+        let (scene, key) = cycled_scene(77, id);
         let mut policy = Oracle {
             trainer: &trainer,
             scene: &scene,
             memory: trainer.motor.rollout(1).expect("a rollout"),
             expert: Expert::new(scene.task, key.stream(Purpose::Expert)),
             changes: Vec::new(),
+            mean,
         };
         successes[id as usize % 2] += run_episode(&scene, &key, &run, &mut policy).success as u32;
         for (s, c) in sums.iter_mut().zip(&policy.changes) {
@@ -142,6 +149,7 @@ fn main() {
         "training_frames": frames,
         "dropout": dropout,
         "trim": trim,
+        "action": if mean { "mean" } else { "mode" },
         "iterations": iterations,
         "nll_first": nll.first(),
         "nll_last50": last.iter().sum::<f32>() / last.len().max(1) as f32,

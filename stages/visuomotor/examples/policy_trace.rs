@@ -13,10 +13,9 @@ use visuomotor::model::vaegan::VaeGan;
 use visuomotor::policy::LearnedPolicy;
 use visuomotor::sim::arm::Joints;
 use visuomotor::sim::expert::Expert;
-use visuomotor::sim::objects::{Color, ObjectKind};
-use visuomotor::sim::rng::{EpisodeKey, Purpose};
+use visuomotor::sim::rng::Purpose;
 use visuomotor::sim::runner::{run_episode, Observation, Policy, RunConfig};
-use visuomotor::sim::task::{draw_scene, TaskKind};
+use visuomotor::sim::task::cycled_scene;
 
 /// Two policies on one observation: `acting` drives, `shadow` only answers.
 struct Pair<'a> {
@@ -51,11 +50,7 @@ fn main() {
     let mut sums = [vec![0f32; config.length], vec![0f32; config.length]];
     let mut successes = [0u32; 2];
     for id in 0..episodes {
-        let key = EpisodeKey { seed: 99, id, attempt: 0 };
-        let kind = TaskKind::ALL[id as usize % 2];
-        let object = ObjectKind::ALL[(id as usize / 2) % 6];
-        let colour = Color::ALL[id as usize % 5];
-        let scene = draw_scene(kind, object, colour, [1, 3], &mut key.stream(Purpose::Scene));
+        let (scene, key) = cycled_scene(99, id);
         for (k, sum) in sums.iter_mut().enumerate() {
             let mut expert = Expert::new(scene.task, key.stream(Purpose::Expert));
             let mut learned =

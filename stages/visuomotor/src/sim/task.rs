@@ -131,6 +131,19 @@ pub struct Scene {
 /// Objects stay in this square (m) so that the arm reaches them with any gripper yaw.
 pub const OBJECT_RANGE: f32 = 0.28;
 
+/// Episode `id` of a cycle over every task, object and colour under `seed`, with 1–3
+/// distractors: the scenes the examples and benchmarks run (task `id mod 2`, object
+/// `⌊id / 2⌋ mod 6`, colour `id mod 5`), and the episode's key.
+pub fn cycled_scene(seed: u64, id: u32) -> (Scene, super::rng::EpisodeKey) {
+    let key = super::rng::EpisodeKey { seed, id, attempt: 0 };
+    let kind = TaskKind::ALL[id as usize % TaskKind::ALL.len()];
+    let object = ObjectKind::ALL[(id as usize / 2) % ObjectKind::ALL.len()];
+    let color = Color::ALL[id as usize % Color::ALL.len()];
+    let scene =
+        draw_scene(kind, object, color, [1, 3], &mut key.stream(super::rng::Purpose::Scene));
+    (scene, key)
+}
+
 /// Draws the scene of a task of `kind` on `object` in `color` with `distractors[0]..=[1]`
 /// distractors.
 pub fn draw_scene(
