@@ -10,6 +10,9 @@
 //! [dropout] [trim] [mean]`: defaults 2, 1000, 24, 0.5 (the spec's), 0, 0; with trim 1 the
 //! trailing frames where the expert's arm holds still are dropped from training, but two; with
 //! mean 1 the network acts on the mixture's mean instead of its most probable component's.
+//! `[rounds] [episodes per round]` (default 0, 60): DAgger rounds, each running the network in
+//! closed loop on fresh scenes with the expert labelling every visited state (its commanded
+//! change from there), adding those sequences to the data and training `iterations` more.
 
 use candle_core::{Device, Tensor};
 use visuomotor::model::motor::MotorConfig;
@@ -56,14 +59,16 @@ struct Oracle<'a> {
     changes: Vec<(f32, f32)>,
     /// Act on the mixture's mean instead of its mode.
     mean: bool,
+    /// The states visited, labelled by the expert: the network's input, the expert's change.
+    labelled: Sequence,
 }
 
 impl Policy for Oracle<'_> {
     fn act(&mut self, obs: &Observation) -> Joints {
         let z = pooled(&segmentation(self.scene, obs.world, 0));
-        let x = motor_input(&z, Some(&obs.joints), &one_hots(&self.scene.task));
+        let input = motor_input(&z, Some(&obs.joints), &one_hots(&self.scene.task));
         let width = self.trainer.motor.config().input;
-        let x = Tensor::from_vec(x, (1, width), &Device::Cpu).expect("the input");
+        let x = Tensor::from_vec(input.clone(), (1, width), &Device::Cpu).expect("the input");
         let mixture = self.trainer.motor.step(&x, &mut self.memory).expect("a step");
         let d = if self.mean {
             let w = candle_nn::ops::softmax_last_dim(&mixture.logits).expect("the weights");
@@ -75,6 +80,8 @@ impl Policy for Oracle<'_> {
         let next: Joints = std::array::from_fn(|k| obs.joints[k] + d[k]);
         let wanted = self.expert.act(obs);
         self.changes.push((change(&obs.joints, &next), change(&obs.joints, &wanted)));
+        self.labelled.inputs.push(input);
+        self.labelled.targets.push(std::array::from_fn(|k| wanted[k] - obs.joints[k]));
         next
     }
 }
@@ -101,6 +108,42 @@ fn sequence(d: &Demo, trim: bool) -> Sequence {
     }
 }
 
+/// Closed-loop episodes `0..episodes` of [`cycled_scene`] under `seed`: successes per task,
+/// the summed changes per frame, and the expert-labelled visited states.
+fn closed_loop(
+    trainer: &MotorTrainer,
+    seed: u64,
+    episodes: u32,
+    mean: bool,
+) -> ([u32; 2], Vec<(f32, f32)>, Vec<Sequence>) {
+    let run = RunConfig { resolution: 32, ..RunConfig::default() };
+    let mut successes = [0u32; 2];
+    let mut sums = vec![(0f32, 0f32); run.length];
+    let mut visited = Vec::new();
+    for id in 0..episodes {
+        let (scene, key) = cycled_scene(seed, id);
+        let mut policy = Oracle {
+            trainer,
+            scene: &scene,
+            memory: trainer.motor.rollout(1).expect("a rollout"),
+            expert: Expert::new(scene.task, key.stream(Purpose::Expert)),
+            changes: Vec::new(),
+            mean,
+            labelled: Sequence { inputs: Vec::new(), targets: Vec::new() },
+        };
+        successes[id as usize % 2] += run_episode(&scene, &key, &run, &mut policy).success as u32;
+        for (s, c) in sums.iter_mut().zip(&policy.changes) {
+            *s = (s.0 + c.0, s.1 + c.1);
+        }
+        let mut l = policy.labelled;
+        // The last frame's answer is never acted on.
+        l.inputs.pop();
+        l.targets.pop();
+        visited.push(l);
+    }
+    (successes, sums, visited)
+}
+
 fn main() {
     let args: Vec<f64> =
         std::env::args().skip(1).map(|a| a.parse().expect("numeric arguments")).collect();
@@ -111,10 +154,12 @@ fn main() {
     let dropout = arg(3, 0.5);
     let trim = arg(4, 0.0) != 0.0;
     let mean = arg(5, 0.0) != 0.0;
+    let rounds = arg(6, 0.0) as u64;
+    let dagger_episodes = arg(7, 60.0) as u32;
     let config = DemoConfig { resolution: 32, ..DemoConfig::default() };
     let specs = demo_specs(&TaskKind::ALL, &ObjectKind::ALL, &Color::ALL, per_pair);
     let made = demos(&config, 1, &specs);
-    let data: Vec<Sequence> = made.iter().map(|d| sequence(d, trim)).collect();
+    let mut data: Vec<Sequence> = made.iter().map(|d| sequence(d, trim)).collect();
     let frames: usize = data.iter().map(|s| s.targets.len()).sum();
     let motor = MotorConfig { dropout, ..MotorConfig::spec(POOL * POOL + 7 + ONE_HOTS) };
     let mut trainer = MotorTrainer::new(motor, Cell::Lstm, 20, 1e-3, 1, &Device::Cpu)
@@ -124,24 +169,15 @@ fn main() {
     for _ in 0..iterations {
         nll.push(trainer.train_step(&data, 16).expect("a training step"));
     }
-    let run = RunConfig { resolution: 32, ..RunConfig::default() };
-    let mut successes = [0u32; 2];
-    let mut sums = vec![(0f32, 0f32); run.length];
-    for id in 0..episodes {
-        let (scene, key) = cycled_scene(77, id);
-        let mut policy = Oracle {
-            trainer: &trainer,
-            scene: &scene,
-            memory: trainer.motor.rollout(1).expect("a rollout"),
-            expert: Expert::new(scene.task, key.stream(Purpose::Expert)),
-            changes: Vec::new(),
-            mean,
-        };
-        successes[id as usize % 2] += run_episode(&scene, &key, &run, &mut policy).success as u32;
-        for (s, c) in sums.iter_mut().zip(&policy.changes) {
-            *s = (s.0 + c.0, s.1 + c.1);
+    // DAgger: the expert labels the states the network visits, which join the training data.
+    for round in 0..rounds {
+        let (_, _, visited) = closed_loop(&trainer, 1000 + round, dagger_episodes, mean);
+        data.extend(visited);
+        for _ in 0..iterations {
+            nll.push(trainer.train_step(&data, 16).expect("a training step"));
         }
     }
+    let (successes, sums, _) = closed_loop(&trainer, 77, episodes, mean);
     let n = episodes.max(1) as f32;
     let last = &nll[nll.len().saturating_sub(50)..];
     let json = serde_json::json!({
@@ -149,6 +185,8 @@ fn main() {
         "training_frames": frames,
         "dropout": dropout,
         "trim": trim,
+        "dagger_rounds": rounds,
+        "dagger_episodes": dagger_episodes,
         "action": if mean { "mean" } else { "mode" },
         "iterations": iterations,
         "nll_first": nll.first(),
