@@ -100,7 +100,22 @@ def video_gan_rows(o):
     return rows
 
 
-ROWS = {"hash": hash_row, "csg_prior": csg_row, "handoff": handoff_rows, "ssim+psnr": ssim_row}
+def vaegan_rows(o):
+    """tools/bench_vaegan.py: one VAE-GAN training iteration against PyTorch, per thread count."""
+    rows = []
+    for r in o["results"]:
+        us, th = r["ours"], r["torch"]
+        equal = "equal in both" if r["params_equal"] else "NOT equal"
+        rows.append((
+            f"one `{us['gan']}` VAE-GAN training iteration, width {g(us['width'])}, {us['resolution']}×{us['resolution']}, batch {r['batch']}, {r['threads']} thread(s) (E+G {us['eg_params']:,} / D {us['d_params']:,} parameters, {equal})",
+            f"{g(us['median_s'])} s ({g(us['cpu_s_per_iteration'])} CPU-s)",
+            f"{th['impl']}: {g(th['median_s'])} s ({g(th['cpu_s_per_iteration'])} CPU-s)",
+            f"{g(r['ratio_ours_over_torch'], 3)}× its time",
+        ))
+    return rows
+
+
+ROWS = {"hash": hash_row, "csg_prior": csg_row, "handoff": handoff_rows, "ssim+psnr": ssim_row, "vaegan_step": vaegan_rows}
 
 
 def rows_for(out):
