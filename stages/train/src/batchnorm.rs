@@ -36,7 +36,7 @@ pub enum Activation {
 
 impl Activation {
     #[inline]
-    fn apply(self, v: f32) -> f32 {
+    pub(crate) fn apply(self, v: f32) -> f32 {
         match self {
             Activation::Identity => v,
             // Not `v.max(0.0)`, which turns NaN into 0 and would hide a diverged run.
@@ -60,7 +60,7 @@ impl Activation {
     /// The derivative, read off the output (the sign of the output is the sign of the input
     /// for all three).
     #[inline]
-    fn derivative_from_output(self, y: f32) -> f32 {
+    pub(crate) fn derivative_from_output(self, y: f32) -> f32 {
         match self {
             Activation::Identity => 1.0,
             Activation::Relu => {
@@ -214,7 +214,7 @@ struct BnAct {
 }
 
 /// (N, C, S) of a tensor shape.
-fn ncs(shape: &Shape) -> (usize, usize, usize) {
+pub(crate) fn ncs(shape: &Shape) -> (usize, usize, usize) {
     let d = shape.dims();
     (d[0], d[1], d[2..].iter().product())
 }
@@ -234,7 +234,7 @@ const LANES: usize = 8;
 /// `Σ f(i)` over `0..len` in [`LANES`] interleaved partial sums (element `i` into lane
 /// `i mod LANES`), added up in lane order: a fixed order, whatever the thread count.
 #[inline]
-fn lane_sum<const K: usize>(len: usize, f: impl Fn(usize) -> [f64; K]) -> [f64; K] {
+pub(crate) fn lane_sum<const K: usize>(len: usize, f: impl Fn(usize) -> [f64; K]) -> [f64; K] {
     let mut acc = [[0f64; K]; LANES];
     let full = len / LANES * LANES;
     for base in (0..full).step_by(LANES) {

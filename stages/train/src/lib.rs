@@ -15,6 +15,7 @@
 
 pub mod adam;
 pub mod batchnorm;
+pub mod bias_act;
 pub mod checkpoint;
 pub mod cpu;
 pub mod driver;

@@ -1,9 +1,11 @@
 //! The layers the three networks are made of: convolutions (plain or transposed) and linear
-//! maps, each optionally spectrally normalized, and batch norm fused with the activation.
+//! maps, each optionally spectrally normalized, and batch norm (or the bias) fused with the
+//! activation.
 
 use candle_core::{Result, Tensor, Var};
 use conv3d::{conv2d, conv_transpose2d, Conv2dConfig, ConvTranspose2dConfig};
 use train::batchnorm::{bn_forward, Activation, BatchNorm, BatchNormInit};
+use train::bias_act::bias_act;
 use train::{Init, Mode};
 
 use crate::nn::spectral::SpectralNorm;
@@ -117,12 +119,10 @@ impl Layer {
             }
             return bn_forward(bn, &h, self.act, pass.mode, false);
         }
-        let h = match (&self.bias, &self.op) {
-            (Some(b), Op::Linear) => h.broadcast_add(b.as_tensor())?,
-            (Some(b), _) => h.broadcast_add(&b.as_tensor().reshape((1, b.dims()[0], 1, 1))?)?,
-            (None, _) => h,
-        };
-        self.act.apply_tensor(&h)
+        match &self.bias {
+            Some(b) => bias_act(&h, b.as_tensor(), self.act),
+            None => self.act.apply_tensor(&h),
+        }
     }
 }
 
