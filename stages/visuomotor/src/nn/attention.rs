@@ -14,7 +14,11 @@
 //! The weights can be given from outside ([`SelfAttention::forward_with`]), so that the model
 //! spectrally normalizes them.
 
-use candle_core::{Result, Tensor, Var, D};
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor, Var, WithDType};
+use rayon::prelude::*;
+use train::batchnorm::Activation;
+use train::bias_act::bias_act;
 use train::Init;
 
 /// The block's variables.
@@ -71,13 +75,13 @@ impl SelfAttention {
         let (n, c, h, w) = x.dims4()?;
         let flat = x.reshape((n, c, h * w))?;
         let conv = |weight: &Tensor, bias: &Var| -> Result<Tensor> {
-            weight.broadcast_matmul(&flat)?.broadcast_add(&bias.as_tensor().unsqueeze(1)?)
+            bias_act(&weight.broadcast_matmul(&flat)?, bias.as_tensor(), Activation::Identity)
         };
         let (f, g, hv) = (conv(w_f, &self.b_f)?, conv(w_g, &self.b_g)?, conv(w_h, &self.b_h)?);
-        // s[n, i, j] = f_i · g_j; softmax over i for each j.
-        let s = f.transpose(1, 2)?.contiguous()?.matmul(&g)?;
-        let beta = candle_nn::ops::softmax(&s, D::Minus2)?;
-        let o = hv.matmul(&beta)?; // o[n, :, j] = Σ_i h[n, :, i] β[n, i, j]
+        // t[n, j, i] = g_j · f_i = s_ij, so that the softmax over i runs along t's rows.
+        let t = g.transpose(1, 2)?.contiguous()?.matmul(&f)?;
+        let beta_t = softmax_rows(&t)?; // β_ji at [n, j, i]
+        let o = hv.matmul(&beta_t.transpose(1, 2)?)?; // o[n, :, j] = Σ_i h[n, :, i] β_ji
         (o.broadcast_mul(self.gamma.as_tensor())? + flat)?.reshape((n, c, h, w))
     }
 
@@ -86,10 +90,112 @@ impl SelfAttention {
     }
 }
 
+/// Softmax along the last axis, as one op with its own backward on the CPU (f32 and f64):
+/// forward one pass per row (max, exponentials, division by their sum), backward
+/// `dx = y ⊙ (dy − Σ dy ⊙ y)` per row. candle's softmax along another axis is five ops whose
+/// backward runs a dozen more with strided reductions; the rows here are independent, so the
+/// result does not depend on the thread count. Other devices use candle's composition.
+pub fn softmax_rows(x: &Tensor) -> Result<Tensor> {
+    if !x.device().is_cpu() || !matches!(x.dtype(), DType::F32 | DType::F64) {
+        return candle_nn::ops::softmax(x, candle_core::D::Minus1);
+    }
+    x.contiguous()?.apply_op1(SoftmaxRows)
+}
+
+struct SoftmaxRows;
+
+/// What the softmax needs of f32 and f64.
+trait Real: WithDType {
+    fn exp(self) -> Self;
+}
+
+impl Real for f32 {
+    fn exp(self) -> Self {
+        f32::exp(self)
+    }
+}
+
+impl Real for f64 {
+    fn exp(self) -> Self {
+        f64::exp(self)
+    }
+}
+
+fn softmax_fwd<T: Real>(x: &[T], row: usize) -> Vec<T> {
+    let mut y = vec![T::from_f64(0.0); x.len()];
+    y.par_chunks_mut(row).zip(x.par_chunks(row)).for_each(|(y, x)| {
+        let max = x.iter().copied().fold(x[0], |m, v| if v > m { v } else { m });
+        let mut sum = T::from_f64(0.0);
+        for (y, &v) in y.iter_mut().zip(x) {
+            *y = (v - max).exp();
+            sum += *y;
+        }
+        for y in y.iter_mut() {
+            *y = *y / sum;
+        }
+    });
+    y
+}
+
+fn softmax_bwd<T: Real>(y: &[T], dy: &[T], row: usize) -> Vec<T> {
+    let mut dx = vec![T::from_f64(0.0); y.len()];
+    dx.par_chunks_mut(row).zip(y.par_chunks(row)).zip(dy.par_chunks(row)).for_each(
+        |((dx, y), dy)| {
+            let mut dot = T::from_f64(0.0);
+            for (&a, &b) in y.iter().zip(dy) {
+                dot += a * b;
+            }
+            for ((o, &a), &b) in dx.iter_mut().zip(y).zip(dy) {
+                *o = a * (b - dot);
+            }
+        },
+    );
+    dx
+}
+
+impl CustomOp1 for SoftmaxRows {
+    fn name(&self) -> &'static str {
+        "softmax-rows"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let row = layout.dims().last().copied().unwrap_or(1).max(1);
+        let out = match storage {
+            CpuStorage::F32(_) => {
+                CpuStorage::F32(softmax_fwd(train::cpu::slice(storage, layout)?, row))
+            }
+            CpuStorage::F64(_) => {
+                CpuStorage::F64(softmax_fwd(train::cpu::slice(storage, layout)?, row))
+            }
+            other => candle_core::bail!("softmax-rows: unsupported dtype {:?}", other.dtype()),
+        };
+        Ok((out, layout.shape().clone()))
+    }
+
+    fn bwd(&self, _x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let row = res.dims().last().copied().unwrap_or(1).max(1);
+        let dx = match res.dtype() {
+            DType::F32 => {
+                let v = train::cpu::with_slice(res, |y: &[f32]| {
+                    train::cpu::with_slice(grad, |dy: &[f32]| softmax_bwd(y, dy, row))
+                })??;
+                Tensor::from_vec(v, res.shape(), res.device())?
+            }
+            _ => {
+                let v = train::cpu::with_slice(res, |y: &[f64]| {
+                    train::cpu::with_slice(grad, |dy: &[f64]| softmax_bwd(y, dy, row))
+                })??;
+                Tensor::from_vec(v, res.shape(), res.device())?
+            }
+        };
+        Ok(Some(dx))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{DType, Device};
+    use candle_core::Device;
 
     use crate::testing::normal_f64 as values;
 
@@ -156,6 +262,25 @@ mod tests {
         let want = naive(&b, &x);
         for (i, (g, w)) in got.iter().zip(&want).enumerate() {
             assert!((g - w).abs() < 1e-10, "{i}: {g} vs {w}");
+        }
+    }
+
+    #[test]
+    fn the_row_softmax_and_its_gradient_match_candles_and_finite_differences() {
+        let x = values(&[3, 4, 7], 11);
+        let fused = softmax_rows(&x).unwrap();
+        let composite = candle_nn::ops::softmax(&x, candle_core::D::Minus1).unwrap();
+        let diff = (fused - composite).unwrap().abs().unwrap().max_all().unwrap();
+        assert!(diff.to_scalar::<f64>().unwrap() < 1e-15);
+        let probe = values(&[3, 4, 7], 12);
+        let f = |t: &[Tensor]| (softmax_rows(&t[0]).unwrap() * &probe).unwrap().sum_all().unwrap();
+        train::gradcheck::check_gradients(&[x], &f, 40, 1e-6);
+        // f32 against the composition.
+        let x32 = values(&[2, 5, 9], 13).to_dtype(DType::F32).unwrap();
+        let a = softmax_rows(&x32).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = candle_nn::ops::softmax(&x32, candle_core::D::Minus1).unwrap();
+        for (a, b) in a.iter().zip(b.flatten_all().unwrap().to_vec1::<f32>().unwrap()) {
+            assert!((a - b).abs() < 1e-7, "{a} vs {b}");
         }
     }
 
