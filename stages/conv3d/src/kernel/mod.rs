@@ -214,6 +214,30 @@ fn gather<T: Elem>(ys: &[T], y_len: usize, g: &Geometry, p0: usize, cols: usize,
     }
 }
 
+/// The `cols` columns from column `p0` of every sample in `ys` (each `(cout, small)`),
+/// transposed: `out` is `(ys.len()/y_len·cols) × cout`, row-major, the channels of one column
+/// contiguous.
+fn gather_transposed<T: Elem>(
+    ys: &[T],
+    y_len: usize,
+    g: &Geometry,
+    p0: usize,
+    cols: usize,
+    out: &mut Vec<T>,
+) {
+    let (small, cout) = (g.small_len(), g.cout);
+    out.resize(ys.len() / y_len * cols * cout, T::ZERO);
+    for (j, yb) in ys.chunks_exact(y_len).enumerate() {
+        let dst = &mut out[j * cols * cout..(j + 1) * cols * cout];
+        for co in 0..cout {
+            let src = &yb[co * small + p0..co * small + p0 + cols];
+            for (c, &v) in src.iter().enumerate() {
+                dst[c * cout + co] = v;
+            }
+        }
+    }
+}
+
 /// The inverse of [`gather`]: scatters `buf` (`cout × samples·cols`) into the samples of `ys`.
 fn scatter<T: Elem>(buf: &[T], ys: &mut [T], y_len: usize, g: &Geometry, p0: usize, cols: usize) {
     let (small, samples) = (g.small_len(), ys.len() / y_len);
@@ -399,7 +423,12 @@ pub(crate) fn conv_bwd_data<T: Elem>(dy: &[T], w: &[T], g: &Geometry, n: usize) 
 
 /// Adjoint of the convolution in its weight: `W = Σ_b dy_b · col(x_b)ᵀ`, the result is
 /// `(cout, cin·k³)`. Each block's rows are accumulated over the samples of a reduction group
-/// before the next block, so that the accumulator block stays in cache.
+/// before the next block, so that the accumulator block stays in cache. The GEMMs compute the
+/// transpose, `Wᵀ[rows, :] += col block · dyᵀ`, with dyᵀ transposed into a buffer once per
+/// slab of columns and group of samples (channels contiguous): the `gemm` crate then packs
+/// neither operand for every block, where `W[:, rows] += dy · col blockᵀ` made it pack the
+/// whole col block (`|rows| × cols`) each time, more work than the multiplication itself for
+/// the narrow layers (16 or 32 output channels). The sum is transposed back once at the end.
 pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize) -> Vec<T> {
     let (rows, small, x_len) = (g.col_rows(), g.small_len(), g.cin * g.big_len());
     let y_len = g.cout * small;
@@ -417,6 +446,8 @@ pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize
         .map_init(scratch, |(buf, phases, gathered), gi| {
             let mut acc = vec![T::ZERO; w_len];
             let samples = gi * per_group..((gi + 1) * per_group).min(n);
+            // The (first column, first sample) whose dyᵀ `gathered` holds.
+            let mut held = None;
             for b in &blocks {
                 let cols = b.cols(g);
                 let p0 = b.col_start(g);
@@ -428,20 +459,19 @@ pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize
                         let xb = &x[s * x_len..(s + 1) * x_len];
                         vol2col_block(xb, &mut buf[j * cols..], ld, g, b, phases);
                     }
-                    let ys = &dy[sub.start * y_len..sub.end * y_len];
-                    let lhs = if sub.len() == 1 {
-                        Mat { ptr: ys[p0..].as_ptr(), rs: small as isize, cs: 1 }
-                    } else {
-                        gather(ys, y_len, g, p0, cols, gathered);
-                        Mat { ptr: gathered.as_ptr(), rs: ld as isize, cs: 1 }
-                    };
-                    // col blockᵀ: element (c, r) lives at r·ld + c.
-                    let rhs = Mat { ptr: buf.as_ptr(), rs: 1, cs: ld as isize };
+                    if held != Some((p0, s0)) {
+                        let ys = &dy[sub.start * y_len..sub.end * y_len];
+                        gather_transposed(ys, y_len, g, p0, cols, gathered);
+                        held = Some((p0, s0));
+                    }
+                    // dyᵀ (ld × cout), row-major.
+                    let rhs = Mat { ptr: gathered.as_ptr(), rs: g.cout as isize, cs: 1 };
+                    let lhs = Mat { ptr: buf.as_ptr(), rs: ld as isize, cs: 1 };
                     let first = s0 == samples.start && p0 == 0;
-                    let dst = acc[b.rows.start..].as_mut_ptr();
-                    // SAFETY: lhs is cout×ld, the block transposed is ld×|rows|, dst is
-                    // acc[:, rows] at row stride `rows`.
-                    unsafe { gemm_into(g.cout, b.rows.len(), ld, dst, rows, !first, lhs, rhs) };
+                    let dst = acc[b.rows.start * g.cout..].as_mut_ptr();
+                    // SAFETY: the block is |rows|×ld, dyᵀ is ld×cout, dst is Wᵀ[rows, :] at row
+                    // stride `cout`.
+                    unsafe { gemm_into(b.rows.len(), g.cout, ld, dst, g.cout, !first, lhs, rhs) };
                 }
             }
             acc
@@ -456,7 +486,14 @@ pub(crate) fn conv_bwd_weight<T: Elem>(x: &[T], dy: &[T], g: &Geometry, n: usize
             }
         });
     }
-    total
+    // Wᵀ (rows × cout) back to W (cout × rows).
+    let mut w = vec![T::ZERO; w_len];
+    w.par_chunks_mut(rows.max(1)).enumerate().for_each(|(co, out)| {
+        for (r, o) in out.iter_mut().enumerate() {
+            *o = total[r * g.cout + co];
+        }
+    });
+    w
 }
 
 /// Tasks of [`matmul`]: the output is cut into about this many chunks of whole rows (or
