@@ -39,10 +39,11 @@ cycle; E's log σ head computed and unused, as ours) + 0.01·Σ_heads Σ_fakes 0
 CE over the real classes) + 0.1·feature matching (squared difference of the batch means of D's
 res3 features, real full frames (detached) against the reconstructed full frames); Adam(lr 1e-4,
 β 0.9, 0.999) over E and G. Every D forward runs in training mode (a power iteration each), as
-ours. Differences from ours: weights are PyTorch's initializers then resampled N(0, 0.02²) (ours:
-seeded per name), so the losses differ in value, not in cost. `--freeze-d` makes D's parameters
-take no gradient during the E/G step (PyTorch's idiom, `requires_grad_(False)`); without it D's
-weight gradients of the E/G backward are computed and discarded.
+ours; during the E/G step D's parameters take no gradient (`requires_grad_(False)`, as ours
+freezes D there), so neither side computes D's weight gradients in the E/G backward. Differences
+from ours: weights are PyTorch's initializers then resampled N(0, 0.02²) (ours: seeded per name),
+so the losses differ in value, not in cost; PyTorch's parametrized spectral norm keeps its own v
+vector between steps (ours recomputes v from u, the same single power iteration).
 """
 import argparse
 import json
@@ -224,7 +225,6 @@ def main():
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--width", type=float, default=1.0)
-    p.add_argument("--freeze-d", action="store_true")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     torch.set_num_interop_threads(1)
@@ -273,9 +273,8 @@ def main():
         mu2, _ = enc(rec_f, one_hots)
         again = gen(mu2, one_hots)
         cycle = (again - out.detach()).pow(2).mean()
-        if args.freeze_d:
-            for q in dis.parameters():
-                q.requires_grad_(False)
+        for q in dis.parameters():
+            q.requires_grad_(False)
         adv = 0.0
         fm = None
         for head, fakes, real in [(0, (rec_m, pri_m), masked), (1, (rec_f, pri_f), frames)]:
@@ -289,9 +288,8 @@ def main():
         opt_eg.zero_grad(set_to_none=True)
         eg_loss.backward()
         opt_eg.step()
-        if args.freeze_d:
-            for q in dis.parameters():
-                q.requires_grad_(True)
+        for q in dis.parameters():
+            q.requires_grad_(True)
         return {
             "d": d_loss.item(), "kl": kl.item(), "reconstruction": reconstruction.item(),
             "cycle": cycle.item(), "adv": adv.item(), "feature_matching": fm.item(),
@@ -312,7 +310,7 @@ def main():
         threads=torch.get_num_threads(),
         interop_threads=torch.get_num_interop_threads(),
         mkldnn=torch.backends.mkldnn.is_available(),
-        freeze_d=args.freeze_d,
+        freeze_d_in_eg_step=True,
         batch=n,
         width=args.width,
         iterations=args.iters,

@@ -61,7 +61,16 @@ impl SelfAttention {
 
     /// The block with its own weights.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.forward_with(x, self.w_f.as_tensor(), self.w_g.as_tensor(), self.w_h.as_tensor())
+        self.forward_frozen(x, false)
+    }
+
+    /// The block with its own weights; with `frozen` they take no gradient (gradients still
+    /// flow to `x`).
+    pub fn forward_frozen(&self, x: &Tensor, frozen: bool) -> Result<Tensor> {
+        let t = |v: &Var| if frozen { v.as_detached_tensor() } else { v.as_tensor().clone() };
+        let weights = [t(&self.w_f), t(&self.w_g), t(&self.w_h)];
+        let rest = [t(&self.b_f), t(&self.b_g), t(&self.b_h), t(&self.gamma)];
+        attend(x, &weights, &rest)
     }
 
     /// The block with the given f, g and h weights (e.g. spectrally normalized ones).
@@ -72,22 +81,34 @@ impl SelfAttention {
         w_g: &Tensor,
         w_h: &Tensor,
     ) -> Result<Tensor> {
-        let (n, c, h, w) = x.dims4()?;
-        let flat = x.reshape((n, c, h * w))?;
-        let conv = |weight: &Tensor, bias: &Var| -> Result<Tensor> {
-            bias_act(&weight.broadcast_matmul(&flat)?, bias.as_tensor(), Activation::Identity)
-        };
-        let (f, g, hv) = (conv(w_f, &self.b_f)?, conv(w_g, &self.b_g)?, conv(w_h, &self.b_h)?);
-        // t[n, j, i] = g_j · f_i = s_ij, so that the softmax over i runs along t's rows.
-        let t = g.transpose(1, 2)?.contiguous()?.matmul(&f)?;
-        let beta_t = softmax_rows(&t)?; // β_ji at [n, j, i]
-        let o = hv.matmul(&beta_t.transpose(1, 2)?)?; // o[n, :, j] = Σ_i h[n, :, i] β_ji
-        (o.broadcast_mul(self.gamma.as_tensor())? + flat)?.reshape((n, c, h, w))
+        let weights = [w_f.clone(), w_g.clone(), w_h.clone()];
+        let rest = [&self.b_f, &self.b_g, &self.b_h, &self.gamma].map(|v| v.as_tensor().clone());
+        attend(x, &weights, &rest)
     }
 
     pub fn vars(&self) -> Vec<&Var> {
         vec![&self.w_f, &self.b_f, &self.w_g, &self.b_g, &self.w_h, &self.b_h, &self.gamma]
     }
+}
+
+/// The block's equations (module docs) with weights `[w_f, w_g, w_h]` and
+/// `[b_f, b_g, b_h, γ]`.
+fn attend(
+    x: &Tensor,
+    [w_f, w_g, w_h]: &[Tensor; 3],
+    [b_f, b_g, b_h, gamma]: &[Tensor; 4],
+) -> Result<Tensor> {
+    let (n, c, h, w) = x.dims4()?;
+    let flat = x.reshape((n, c, h * w))?;
+    let conv = |weight: &Tensor, bias: &Tensor| -> Result<Tensor> {
+        bias_act(&weight.broadcast_matmul(&flat)?, bias, Activation::Identity)
+    };
+    let (f, g, hv) = (conv(w_f, b_f)?, conv(w_g, b_g)?, conv(w_h, b_h)?);
+    // t[n, j, i] = g_j · f_i = s_ij, so that the softmax over i runs along t's rows.
+    let t = g.transpose(1, 2)?.contiguous()?.matmul(&f)?;
+    let beta_t = softmax_rows(&t)?; // β_ji at [n, j, i]
+    let o = hv.matmul(&beta_t.transpose(1, 2)?)?; // o[n, :, j] = Σ_i h[n, :, i] β_ji
+    (o.broadcast_mul(gamma)? + flat)?.reshape((n, c, h, w))
 }
 
 /// Softmax along the last axis, as one op with its own backward on the CPU (f32 and f64):
@@ -131,7 +152,7 @@ fn softmax_fwd<T: Real>(x: &[T], row: usize) -> Vec<T> {
             sum += *y;
         }
         for y in y.iter_mut() {
-            *y = *y / sum;
+            *y /= sum;
         }
     });
     y

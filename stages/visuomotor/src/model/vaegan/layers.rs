@@ -31,15 +31,30 @@ pub struct Layer {
     pub act: Activation,
 }
 
-/// How a pass runs: batch-norm mode, and whether spectral normalization takes its power step.
+/// How a pass runs: batch-norm mode and whether spectral normalization takes its power step
+/// (`mode`), and whether the layers' variables take gradients.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Pass {
     pub mode: Mode,
+    /// The variables take no gradient, gradients still flow to the input: the discriminator
+    /// judging fakes in the E/G step, whose backward then skips D's weight gradients.
+    pub frozen: bool,
 }
 
 impl Pass {
-    pub const TRAIN: Pass = Pass { mode: Mode::Train };
-    pub const EVAL: Pass = Pass { mode: Mode::Eval };
+    pub const TRAIN: Pass = Pass { mode: Mode::Train, frozen: false };
+    pub const EVAL: Pass = Pass { mode: Mode::Eval, frozen: false };
+    /// Training mode with the variables frozen (D in the E/G step).
+    pub const FROZEN: Pass = Pass { mode: Mode::Train, frozen: true };
+}
+
+/// `v`'s tensor, detached when `frozen`.
+pub fn tensor_of(v: &Var, frozen: bool) -> Tensor {
+    if frozen {
+        v.as_detached_tensor()
+    } else {
+        v.as_tensor().clone()
+    }
 }
 
 /// Builds layers of one network with seeded weights (N(0, 0.02²), the DCGAN convention).
@@ -95,11 +110,11 @@ impl Layer {
     /// The weight the layer applies: divided by its spectral norm estimate (one power step in
     /// training, none in evaluation) when it has one.
     pub fn effective_weight(&mut self, pass: Pass) -> Result<Tensor> {
-        let w = self.weight.as_tensor();
+        let w = tensor_of(&self.weight, pass.frozen);
         match (&mut self.sn, pass.mode) {
-            (Some(sn), Mode::Train) => sn.step(w),
-            (Some(sn), Mode::Eval) => sn.apply(w),
-            (None, _) => Ok(w.clone()),
+            (Some(sn), Mode::Train) => sn.step(&w),
+            (Some(sn), Mode::Eval) => sn.apply(&w),
+            (None, _) => Ok(w),
         }
     }
 
@@ -114,13 +129,13 @@ impl Layer {
             if matches!(self.op, Op::Linear) {
                 // Batch norm over features: (N, C) as (N, C, 1, 1).
                 let (n, c) = h.dims2()?;
-                return bn_forward(bn, &h.reshape((n, c, 1, 1))?, self.act, pass.mode, false)?
-                    .reshape((n, c));
+                let h = h.reshape((n, c, 1, 1))?;
+                return bn_forward(bn, &h, self.act, pass.mode, pass.frozen)?.reshape((n, c));
             }
-            return bn_forward(bn, &h, self.act, pass.mode, false);
+            return bn_forward(bn, &h, self.act, pass.mode, pass.frozen);
         }
         match &self.bias {
-            Some(b) => bias_act(&h, b.as_tensor(), self.act),
+            Some(b) => bias_act(&h, &tensor_of(b, pass.frozen), self.act),
             None => self.act.apply_tensor(&h),
         }
     }

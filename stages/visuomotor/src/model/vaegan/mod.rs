@@ -11,7 +11,8 @@
 //!   `λ_cycle·MSE(G(E(G_full)), G.detach())` (re-encode the generated full frame, regenerate,
 //!   match) + `λ_adv·` the variant's generator term on reconstructions and prior samples + `λ_fm·`
 //!   feature matching (the squared difference of the batch means of D's trunk features, real
-//!   against reconstructed full frames).
+//!   against reconstructed full frames). D is frozen here ([`layers::Pass::FROZEN`]): its
+//!   variables take no gradient, so the backward computes none of D's weight gradients.
 //!
 //! Adam with β₁ 0.9 (β₂ 0.999); lr 1e-4 for both, except `sagan`'s TTUR (D 4e-4, G 1e-4).
 //! Spectral norm: D for `sngan`, D and G for `sagan`; `sagan` adds self-attention at S/4 in
@@ -293,7 +294,7 @@ impl VaeGan {
                 )?;
                 adv = (adv + (loss * 0.5)?)?;
                 if head == 1 && i == 0 {
-                    let r = self.discriminator.forward(real, head, pass)?;
+                    let r = self.discriminator.forward(real, head, Pass::FROZEN)?;
                     fm = feature_matching(&r.features.detach(), &j.features)?;
                 }
             }

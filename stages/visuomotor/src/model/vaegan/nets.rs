@@ -180,7 +180,7 @@ impl Generator {
                 if let Some(a) = &self.attention {
                     // At 1/4 resolution (16×16 for 64×64 frames).
                     if h.dim(1)? >= 8 {
-                        h = a.forward(&h)?;
+                        h = a.forward_frozen(&h, pass.frozen)?;
                     }
                 }
             }
@@ -264,7 +264,8 @@ impl Discriminator {
         all
     }
 
-    /// `head` 0 judges masked frames, 1 full frames.
+    /// `head` 0 judges masked frames, 1 full frames. With a frozen `pass` (the E/G step) D's
+    /// variables take no gradient.
     pub fn forward(&mut self, x: &Tensor, head: usize, pass: Pass) -> Result<Judgement> {
         let mut h = x.clone();
         let mut features = None;
@@ -275,7 +276,7 @@ impl Discriminator {
             if layer.name.ends_with("res2") {
                 if let Some(a) = &self.attention {
                     if h.dim(1)? >= 8 {
-                        h = a.forward(&h)?;
+                        h = a.forward_frozen(&h, pass.frozen)?;
                     }
                 }
             }

@@ -174,7 +174,8 @@ pub fn discriminator_loss(
 }
 
 /// The adversarial term of G's loss for one head and one kind of fake (`fake`), with the
-/// other fake (`other`, for Cramér's critic) and the real frames.
+/// other fake (`other`, for Cramér's critic) and the real frames; D is frozen
+/// ([`Pass::FROZEN`]): the E/G step updates E and G only.
 pub fn generator_loss(
     gan: Gan,
     d: &mut Discriminator,
@@ -184,7 +185,7 @@ pub fn generator_loss(
     real: &Tensor,
     b: &Batch,
 ) -> Result<(Tensor, Judgement)> {
-    let pass = Pass::TRAIN;
+    let pass = Pass::FROZEN;
     let j = d.forward(fake, head, pass)?;
     let loss = match gan {
         Gan::Acgan | Gan::Dragan => true_classes(&j, b)?,

@@ -60,6 +60,36 @@ fn the_spec_networks_have_the_documented_shapes() {
 }
 
 #[test]
+fn a_frozen_discriminator_judges_alike_and_takes_no_gradient() {
+    let c = tiny(Gan::Sagan);
+    let mut m = VaeGan::new(c, 1, &Device::Cpu).unwrap();
+    let x = Var::from_tensor(&batch(&c, 3, 2).frames).unwrap();
+    let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    // Evaluation mode, so that both passes see the same power-iteration state.
+    let frozen = Pass { frozen: true, ..Pass::EVAL };
+    let j = m.discriminator.forward(x.as_tensor(), 1, frozen).unwrap();
+    let k = m.discriminator.forward(x.as_tensor(), 1, Pass::EVAL).unwrap();
+    assert_eq!(flat(&j.objects), flat(&k.objects));
+    assert_eq!(flat(&j.features), flat(&k.features));
+    let loss = (j.objects.sum_all().unwrap() + j.colours.sum_all().unwrap()).unwrap();
+    let grads = loss.backward().unwrap();
+    assert!(grads.get(x.as_tensor()).is_some());
+    for (name, v) in &m.opt_d.vars {
+        assert!(grads.get(v.as_tensor()).is_none(), "{name} took a gradient");
+    }
+    let unfrozen = (k.objects.sum_all().unwrap() + k.colours.sum_all().unwrap()).unwrap();
+    let g2 = unfrozen.backward().unwrap();
+    // Unfrozen, every variable of the trunk and of this head takes one.
+    let judged = m.opt_d.vars.iter().filter(|(name, _)| !name.contains(".masked."));
+    assert!(judged.clone().count() > 0);
+    for (name, v) in judged {
+        assert!(g2.get(v.as_tensor()).is_some(), "{name} took no gradient");
+    }
+    let (a, b) = (flat(grads.get(x.as_tensor()).unwrap()), flat(g2.get(x.as_tensor()).unwrap()));
+    assert_eq!(a, b);
+}
+
+#[test]
 fn each_variant_has_its_parts_and_bad_sizes_are_refused() {
     let dev = Device::Cpu;
     let count = |g| VaeGan::new(tiny(g), 1, &dev).unwrap().vars().len();
