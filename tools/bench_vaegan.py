@@ -9,6 +9,8 @@ first then PyTorch for each T. The acceptance point of `specs/visuomotor.md` is
     python3 tools/bench_vaegan.py --bench target/debug/examples/bench_vaegan [--threads 2,1]
     python3 tools/bench_vaegan.py --record    # builds the example (dev profile at opt-level 3)
                                               # and keeps the JSON under docs/bench/ (bench_record.py)
+    python3 tools/bench_vaegan.py --record --features openblas   # the convolutions' GEMMs
+                                              # through the system's OpenBLAS (stages/conv3d)
 
 `--batch` (default 16, `train_vaegan`'s default), `--iters` timed iterations (default 5) after 2
 warm-up ones, `--python` the interpreter with torch (default /tmp/torchv/bin/python). Prints one
@@ -49,11 +51,13 @@ def main():
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--iters", type=int, default=5)
     ap.add_argument("--python", default="/tmp/torchv/bin/python")
+    ap.add_argument("--features", action="append", default=[], help="cargo feature beyond test-stages for --record (repeatable)")
     ap.add_argument("--note")
     args = ap.parse_args()
     build_cmd = None
     if args.record:
-        build_cmd = ["cargo", "build", "--workspace", "--features", "test-stages", "--example", "bench_vaegan"]
+        features = "test-stages" + "".join(f",{f}" for f in args.features)
+        build_cmd = ["cargo", "build", "--workspace", "--features", features, "--example", "bench_vaegan"]
         subprocess.run(build_cmd, cwd=ROOT, env={**os.environ, "CARGO_PROFILE_DEV_OPT_LEVEL": "3"}, check=True)
         target = pathlib.Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target"))
         args.bench = str(target / "debug" / "examples" / "bench_vaegan")
@@ -96,7 +100,7 @@ def main():
 
         path = bench_record.write_record(
             example="bench_vaegan", run_args=[f"--threads {args.threads}", f"--batch {args.batch}", f"--iters {args.iters}"],
-            build_cmd=build_cmd, opt3=True, release=False, features=[], threads=max(threads), note=args.note,
+            build_cmd=build_cmd, opt3=True, release=False, features=args.features, threads=max(threads), note=args.note,
             load=(load_start, loadavg()), started=started, output=out,
         )
         print(path.relative_to(ROOT), file=sys.stderr)
