@@ -104,26 +104,29 @@ fn attend(
         bias_act(&weight.broadcast_matmul(&flat)?, bias, Activation::Identity)
     };
     let (f, g, hv) = (conv(w_f, b_f)?, conv(w_g, b_g)?, conv(w_h, b_h)?);
-    // t[n, j, i] = g_j · f_i = s_ij, so that the softmax over i runs along t's rows.
-    let t = g.transpose(1, 2)?.contiguous()?.matmul(&f)?;
-    let beta_t = softmax_rows(&t)?; // β_ji at [n, j, i]
-    let o = hv.matmul(&beta_t.transpose(1, 2)?)?; // o[n, :, j] = Σ_i h[n, :, i] β_ji
+    // s[n, i, j] = f_i · g_j; softmax over i for each j.
+    let s = f.transpose(1, 2)?.contiguous()?.matmul(&g)?;
+    let beta = softmax_columns(&s)?;
+    let o = hv.matmul(&beta)?; // o[n, :, j] = Σ_i h[n, :, i] β[n, i, j]
     (o.broadcast_mul(gamma)? + flat)?.reshape((n, c, h, w))
 }
 
-/// Softmax along the last axis, as one op with its own backward on the CPU (f32 and f64):
-/// forward one pass per row (max, exponentials, division by their sum), backward
-/// `dx = y ⊙ (dy − Σ dy ⊙ y)` per row. candle's softmax along another axis is five ops whose
-/// backward runs a dozen more with strided reductions; the rows here are independent, so the
-/// result does not depend on the thread count. Other devices use candle's composition.
-pub fn softmax_rows(x: &Tensor) -> Result<Tensor> {
-    if !x.device().is_cpu() || !matches!(x.dtype(), DType::F32 | DType::F64) {
-        return candle_nn::ops::softmax(x, candle_core::D::Minus1);
+/// Softmax along axis −2 (down the columns of each matrix of the last two axes), as one op with
+/// its own backward on the CPU (f32 and f64): forward, per matrix, the column maxima, the
+/// exponentials and their column sums, then the division; backward
+/// `dx = y ⊙ (dy − Σ_i dy ⊙ y)` with the sums down the columns. Each pass runs along the rows,
+/// so the inner loops are contiguous. candle's softmax along that axis is five ops whose backward
+/// runs a dozen more with strided reductions; the matrices here are independent and each is
+/// computed in one fixed order, so the result does not depend on the thread count. Other
+/// devices use candle's composition.
+pub fn softmax_columns(x: &Tensor) -> Result<Tensor> {
+    if !x.device().is_cpu() || !matches!(x.dtype(), DType::F32 | DType::F64) || x.rank() < 2 {
+        return candle_nn::ops::softmax(x, candle_core::D::Minus2);
     }
-    x.contiguous()?.apply_op1(SoftmaxRows)
+    x.contiguous()?.apply_op1(SoftmaxColumns)
 }
 
-struct SoftmaxRows;
+struct SoftmaxColumns;
 
 /// What the softmax needs of f32 and f64.
 trait Real: WithDType {
@@ -142,69 +145,91 @@ impl Real for f64 {
     }
 }
 
-fn softmax_fwd<T: Real>(x: &[T], row: usize) -> Vec<T> {
+/// (rows, columns) of the matrices of the last two axes.
+fn matrix(dims: &[usize]) -> (usize, usize) {
+    let k = dims.len();
+    (dims[k - 2].max(1), dims[k - 1].max(1))
+}
+
+fn softmax_fwd<T: Real>(x: &[T], (rows, cols): (usize, usize)) -> Vec<T> {
     let mut y = vec![T::from_f64(0.0); x.len()];
-    y.par_chunks_mut(row).zip(x.par_chunks(row)).for_each(|(y, x)| {
-        let max = x.iter().copied().fold(x[0], |m, v| if v > m { v } else { m });
-        let mut sum = T::from_f64(0.0);
-        for (y, &v) in y.iter_mut().zip(x) {
-            *y = (v - max).exp();
-            sum += *y;
+    y.par_chunks_mut(rows * cols).zip(x.par_chunks(rows * cols)).for_each(|(y, x)| {
+        let mut max = x[..cols].to_vec();
+        for row in x.chunks_exact(cols).skip(1) {
+            for (m, &v) in max.iter_mut().zip(row) {
+                if v > *m {
+                    *m = v;
+                }
+            }
         }
-        for y in y.iter_mut() {
-            *y /= sum;
+        let mut sum = vec![T::from_f64(0.0); cols];
+        for (yr, xr) in y.chunks_exact_mut(cols).zip(x.chunks_exact(cols)) {
+            for (((o, &v), &m), s) in yr.iter_mut().zip(xr).zip(&max).zip(sum.iter_mut()) {
+                *o = (v - m).exp();
+                *s += *o;
+            }
+        }
+        for yr in y.chunks_exact_mut(cols) {
+            for (o, &s) in yr.iter_mut().zip(&sum) {
+                *o /= s;
+            }
         }
     });
     y
 }
 
-fn softmax_bwd<T: Real>(y: &[T], dy: &[T], row: usize) -> Vec<T> {
+fn softmax_bwd<T: Real>(y: &[T], dy: &[T], (rows, cols): (usize, usize)) -> Vec<T> {
     let mut dx = vec![T::from_f64(0.0); y.len()];
-    dx.par_chunks_mut(row).zip(y.par_chunks(row)).zip(dy.par_chunks(row)).for_each(
-        |((dx, y), dy)| {
-            let mut dot = T::from_f64(0.0);
-            for (&a, &b) in y.iter().zip(dy) {
-                dot += a * b;
+    let m = rows * cols;
+    dx.par_chunks_mut(m).zip(y.par_chunks(m)).zip(dy.par_chunks(m)).for_each(|((dx, y), dy)| {
+        let mut dot = vec![T::from_f64(0.0); cols];
+        for (yr, gr) in y.chunks_exact(cols).zip(dy.chunks_exact(cols)) {
+            for ((d, &a), &b) in dot.iter_mut().zip(yr).zip(gr) {
+                *d += a * b;
             }
-            for ((o, &a), &b) in dx.iter_mut().zip(y).zip(dy) {
-                *o = a * (b - dot);
+        }
+        for ((o, yr), gr) in
+            dx.chunks_exact_mut(cols).zip(y.chunks_exact(cols)).zip(dy.chunks_exact(cols))
+        {
+            for (((o, &a), &b), &d) in o.iter_mut().zip(yr).zip(gr).zip(&dot) {
+                *o = a * (b - d);
             }
-        },
-    );
+        }
+    });
     dx
 }
 
-impl CustomOp1 for SoftmaxRows {
+impl CustomOp1 for SoftmaxColumns {
     fn name(&self) -> &'static str {
-        "softmax-rows"
+        "softmax-columns"
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let row = layout.dims().last().copied().unwrap_or(1).max(1);
+        let mat = matrix(layout.dims());
         let out = match storage {
             CpuStorage::F32(_) => {
-                CpuStorage::F32(softmax_fwd(train::cpu::slice(storage, layout)?, row))
+                CpuStorage::F32(softmax_fwd(train::cpu::slice(storage, layout)?, mat))
             }
             CpuStorage::F64(_) => {
-                CpuStorage::F64(softmax_fwd(train::cpu::slice(storage, layout)?, row))
+                CpuStorage::F64(softmax_fwd(train::cpu::slice(storage, layout)?, mat))
             }
-            other => candle_core::bail!("softmax-rows: unsupported dtype {:?}", other.dtype()),
+            other => candle_core::bail!("softmax-columns: unsupported dtype {:?}", other.dtype()),
         };
         Ok((out, layout.shape().clone()))
     }
 
     fn bwd(&self, _x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let row = res.dims().last().copied().unwrap_or(1).max(1);
+        let mat = matrix(res.dims());
         let dx = match res.dtype() {
             DType::F32 => {
                 let v = train::cpu::with_slice(res, |y: &[f32]| {
-                    train::cpu::with_slice(grad, |dy: &[f32]| softmax_bwd(y, dy, row))
+                    train::cpu::with_slice(grad, |dy: &[f32]| softmax_bwd(y, dy, mat))
                 })??;
                 Tensor::from_vec(v, res.shape(), res.device())?
             }
             _ => {
                 let v = train::cpu::with_slice(res, |y: &[f64]| {
-                    train::cpu::with_slice(grad, |dy: &[f64]| softmax_bwd(y, dy, row))
+                    train::cpu::with_slice(grad, |dy: &[f64]| softmax_bwd(y, dy, mat))
                 })??;
                 Tensor::from_vec(v, res.shape(), res.device())?
             }
@@ -287,19 +312,20 @@ mod tests {
     }
 
     #[test]
-    fn the_row_softmax_and_its_gradient_match_candles_and_finite_differences() {
+    fn the_column_softmax_and_its_gradient_match_candles_and_finite_differences() {
         let x = values(&[3, 4, 7], 11);
-        let fused = softmax_rows(&x).unwrap();
-        let composite = candle_nn::ops::softmax(&x, candle_core::D::Minus1).unwrap();
+        let fused = softmax_columns(&x).unwrap();
+        let composite = candle_nn::ops::softmax(&x, candle_core::D::Minus2).unwrap();
         let diff = (fused - composite).unwrap().abs().unwrap().max_all().unwrap();
         assert!(diff.to_scalar::<f64>().unwrap() < 1e-15);
         let probe = values(&[3, 4, 7], 12);
-        let f = |t: &[Tensor]| (softmax_rows(&t[0]).unwrap() * &probe).unwrap().sum_all().unwrap();
+        let f =
+            |t: &[Tensor]| (softmax_columns(&t[0]).unwrap() * &probe).unwrap().sum_all().unwrap();
         train::gradcheck::check_gradients(&[x], &f, 40, 1e-6);
         // f32 against the composition.
         let x32 = values(&[2, 5, 9], 13).to_dtype(DType::F32).unwrap();
-        let a = softmax_rows(&x32).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let b = candle_nn::ops::softmax(&x32, candle_core::D::Minus1).unwrap();
+        let a = softmax_columns(&x32).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = candle_nn::ops::softmax(&x32, candle_core::D::Minus2).unwrap();
         for (a, b) in a.iter().zip(b.flatten_all().unwrap().to_vec1::<f32>().unwrap()) {
             assert!((a - b).abs() < 1e-7, "{a} vs {b}");
         }
