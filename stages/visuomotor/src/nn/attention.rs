@@ -14,7 +14,11 @@
 //! The weights can be given from outside ([`SelfAttention::forward_with`]), so that the model
 //! spectrally normalizes them.
 
-use candle_core::{Result, Tensor, Var, D};
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor, Var, WithDType};
+use rayon::prelude::*;
+use train::batchnorm::Activation;
+use train::bias_act::bias_act;
 use train::Init;
 
 /// The block's variables.
@@ -57,7 +61,16 @@ impl SelfAttention {
 
     /// The block with its own weights.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.forward_with(x, self.w_f.as_tensor(), self.w_g.as_tensor(), self.w_h.as_tensor())
+        self.forward_frozen(x, false)
+    }
+
+    /// The block with its own weights; with `frozen` they take no gradient (gradients still
+    /// flow to `x`).
+    pub fn forward_frozen(&self, x: &Tensor, frozen: bool) -> Result<Tensor> {
+        let t = |v: &Var| if frozen { v.as_detached_tensor() } else { v.as_tensor().clone() };
+        let weights = [t(&self.w_f), t(&self.w_g), t(&self.w_h)];
+        let rest = [t(&self.b_f), t(&self.b_g), t(&self.b_h), t(&self.gamma)];
+        attend(x, &weights, &rest)
     }
 
     /// The block with the given f, g and h weights (e.g. spectrally normalized ones).
@@ -68,17 +81,9 @@ impl SelfAttention {
         w_g: &Tensor,
         w_h: &Tensor,
     ) -> Result<Tensor> {
-        let (n, c, h, w) = x.dims4()?;
-        let flat = x.reshape((n, c, h * w))?;
-        let conv = |weight: &Tensor, bias: &Var| -> Result<Tensor> {
-            weight.broadcast_matmul(&flat)?.broadcast_add(&bias.as_tensor().unsqueeze(1)?)
-        };
-        let (f, g, hv) = (conv(w_f, &self.b_f)?, conv(w_g, &self.b_g)?, conv(w_h, &self.b_h)?);
-        // s[n, i, j] = f_i · g_j; softmax over i for each j.
-        let s = f.transpose(1, 2)?.contiguous()?.matmul(&g)?;
-        let beta = candle_nn::ops::softmax(&s, D::Minus2)?;
-        let o = hv.matmul(&beta)?; // o[n, :, j] = Σ_i h[n, :, i] β[n, i, j]
-        (o.broadcast_mul(self.gamma.as_tensor())? + flat)?.reshape((n, c, h, w))
+        let weights = [w_f.clone(), w_g.clone(), w_h.clone()];
+        let rest = [&self.b_f, &self.b_g, &self.b_h, &self.gamma].map(|v| v.as_tensor().clone());
+        attend(x, &weights, &rest)
     }
 
     pub fn vars(&self) -> Vec<&Var> {
@@ -86,10 +91,157 @@ impl SelfAttention {
     }
 }
 
+/// The block's equations (module docs) with weights `[w_f, w_g, w_h]` and
+/// `[b_f, b_g, b_h, γ]`.
+fn attend(
+    x: &Tensor,
+    [w_f, w_g, w_h]: &[Tensor; 3],
+    [b_f, b_g, b_h, gamma]: &[Tensor; 4],
+) -> Result<Tensor> {
+    let (n, c, h, w) = x.dims4()?;
+    let flat = x.reshape((n, c, h * w))?;
+    let conv = |weight: &Tensor, bias: &Tensor| -> Result<Tensor> {
+        bias_act(&weight.broadcast_matmul(&flat)?, bias, Activation::Identity)
+    };
+    let (f, g, hv) = (conv(w_f, b_f)?, conv(w_g, b_g)?, conv(w_h, b_h)?);
+    // s[n, i, j] = f_i · g_j; softmax over i for each j.
+    let s = f.transpose(1, 2)?.contiguous()?.matmul(&g)?;
+    let beta = softmax_columns(&s)?;
+    let o = hv.matmul(&beta)?; // o[n, :, j] = Σ_i h[n, :, i] β[n, i, j]
+    (o.broadcast_mul(gamma)? + flat)?.reshape((n, c, h, w))
+}
+
+/// Softmax along axis −2 (down the columns of each matrix of the last two axes), as one op with
+/// its own backward on the CPU (f32 and f64): forward, per matrix, the column maxima, the
+/// exponentials and their column sums, then the division; backward
+/// `dx = y ⊙ (dy − Σ_i dy ⊙ y)` with the sums down the columns. Each pass runs along the rows,
+/// so the inner loops are contiguous. candle's softmax along that axis is five ops whose backward
+/// runs a dozen more with strided reductions; the matrices here are independent and each is
+/// computed in one fixed order, so the result does not depend on the thread count. Other
+/// devices use candle's composition.
+pub fn softmax_columns(x: &Tensor) -> Result<Tensor> {
+    if !x.device().is_cpu() || !matches!(x.dtype(), DType::F32 | DType::F64) || x.rank() < 2 {
+        return candle_nn::ops::softmax(x, candle_core::D::Minus2);
+    }
+    x.contiguous()?.apply_op1(SoftmaxColumns)
+}
+
+struct SoftmaxColumns;
+
+/// What the softmax needs of f32 and f64.
+trait Real: WithDType {
+    fn exp(self) -> Self;
+}
+
+impl Real for f32 {
+    fn exp(self) -> Self {
+        f32::exp(self)
+    }
+}
+
+impl Real for f64 {
+    fn exp(self) -> Self {
+        f64::exp(self)
+    }
+}
+
+/// (rows, columns) of the matrices of the last two axes.
+fn matrix(dims: &[usize]) -> (usize, usize) {
+    let k = dims.len();
+    (dims[k - 2].max(1), dims[k - 1].max(1))
+}
+
+fn softmax_fwd<T: Real>(x: &[T], (rows, cols): (usize, usize)) -> Vec<T> {
+    let mut y = vec![T::from_f64(0.0); x.len()];
+    y.par_chunks_mut(rows * cols).zip(x.par_chunks(rows * cols)).for_each(|(y, x)| {
+        let mut max = x[..cols].to_vec();
+        for row in x.chunks_exact(cols).skip(1) {
+            for (m, &v) in max.iter_mut().zip(row) {
+                if v > *m {
+                    *m = v;
+                }
+            }
+        }
+        let mut sum = vec![T::from_f64(0.0); cols];
+        for (yr, xr) in y.chunks_exact_mut(cols).zip(x.chunks_exact(cols)) {
+            for (((o, &v), &m), s) in yr.iter_mut().zip(xr).zip(&max).zip(sum.iter_mut()) {
+                *o = (v - m).exp();
+                *s += *o;
+            }
+        }
+        for yr in y.chunks_exact_mut(cols) {
+            for (o, &s) in yr.iter_mut().zip(&sum) {
+                *o /= s;
+            }
+        }
+    });
+    y
+}
+
+fn softmax_bwd<T: Real>(y: &[T], dy: &[T], (rows, cols): (usize, usize)) -> Vec<T> {
+    let mut dx = vec![T::from_f64(0.0); y.len()];
+    let m = rows * cols;
+    dx.par_chunks_mut(m).zip(y.par_chunks(m)).zip(dy.par_chunks(m)).for_each(|((dx, y), dy)| {
+        let mut dot = vec![T::from_f64(0.0); cols];
+        for (yr, gr) in y.chunks_exact(cols).zip(dy.chunks_exact(cols)) {
+            for ((d, &a), &b) in dot.iter_mut().zip(yr).zip(gr) {
+                *d += a * b;
+            }
+        }
+        for ((o, yr), gr) in
+            dx.chunks_exact_mut(cols).zip(y.chunks_exact(cols)).zip(dy.chunks_exact(cols))
+        {
+            for (((o, &a), &b), &d) in o.iter_mut().zip(yr).zip(gr).zip(&dot) {
+                *o = a * (b - d);
+            }
+        }
+    });
+    dx
+}
+
+impl CustomOp1 for SoftmaxColumns {
+    fn name(&self) -> &'static str {
+        "softmax-columns"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let mat = matrix(layout.dims());
+        let out = match storage {
+            CpuStorage::F32(_) => {
+                CpuStorage::F32(softmax_fwd(train::cpu::slice(storage, layout)?, mat))
+            }
+            CpuStorage::F64(_) => {
+                CpuStorage::F64(softmax_fwd(train::cpu::slice(storage, layout)?, mat))
+            }
+            other => candle_core::bail!("softmax-columns: unsupported dtype {:?}", other.dtype()),
+        };
+        Ok((out, layout.shape().clone()))
+    }
+
+    fn bwd(&self, _x: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let mat = matrix(res.dims());
+        let dx = match res.dtype() {
+            DType::F32 => {
+                let v = train::cpu::with_slice(res, |y: &[f32]| {
+                    train::cpu::with_slice(grad, |dy: &[f32]| softmax_bwd(y, dy, mat))
+                })??;
+                Tensor::from_vec(v, res.shape(), res.device())?
+            }
+            _ => {
+                let v = train::cpu::with_slice(res, |y: &[f64]| {
+                    train::cpu::with_slice(grad, |dy: &[f64]| softmax_bwd(y, dy, mat))
+                })??;
+                Tensor::from_vec(v, res.shape(), res.device())?
+            }
+        };
+        Ok(Some(dx))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{DType, Device};
+    use candle_core::Device;
 
     use crate::testing::normal_f64 as values;
 
@@ -156,6 +308,26 @@ mod tests {
         let want = naive(&b, &x);
         for (i, (g, w)) in got.iter().zip(&want).enumerate() {
             assert!((g - w).abs() < 1e-10, "{i}: {g} vs {w}");
+        }
+    }
+
+    #[test]
+    fn the_column_softmax_and_its_gradient_match_candles_and_finite_differences() {
+        let x = values(&[3, 4, 7], 11);
+        let fused = softmax_columns(&x).unwrap();
+        let composite = candle_nn::ops::softmax(&x, candle_core::D::Minus2).unwrap();
+        let diff = (fused - composite).unwrap().abs().unwrap().max_all().unwrap();
+        assert!(diff.to_scalar::<f64>().unwrap() < 1e-15);
+        let probe = values(&[3, 4, 7], 12);
+        let f =
+            |t: &[Tensor]| (softmax_columns(&t[0]).unwrap() * &probe).unwrap().sum_all().unwrap();
+        train::gradcheck::check_gradients(&[x], &f, 40, 1e-6);
+        // f32 against the composition.
+        let x32 = values(&[2, 5, 9], 13).to_dtype(DType::F32).unwrap();
+        let a = softmax_columns(&x32).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = candle_nn::ops::softmax(&x32, candle_core::D::Minus2).unwrap();
+        for (a, b) in a.iter().zip(b.flatten_all().unwrap().to_vec1::<f32>().unwrap()) {
+            assert!((a - b).abs() < 1e-7, "{a} vs {b}");
         }
     }
 
