@@ -215,7 +215,7 @@ pub fn exec(
         let o = Override::parse_unscoped(s).map_err(Usage::from)?;
         o.apply(&mut raw).map_err(Usage::from)?;
     }
-    let params = stage.resolve(&Value::Object(raw)).map_err(|e| {
+    let params = engine::plan::resolve_with_path(stage, &Value::Object(raw)).map_err(|e| {
         Usage(format!("stage kind `{kind}`: {}", engine::load::improve_message(&e.to_string())))
     })?;
     // The inputs go into a throwaway store, so that the kind runs as one job, exactly as in a

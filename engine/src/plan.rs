@@ -1249,6 +1249,15 @@ fn strip_param_prefix(message: &str) -> &str {
         .unwrap_or(message)
 }
 
+/// `raw` resolved by `kind`, or the error with the dotted path of the failing parameter filled
+/// in (see [`failing_path`]): for callers outside a pipeline file, such as `pipeline exec`.
+pub fn resolve_with_path(kind: &dyn Stage, raw: &Value) -> Result<Value, ParamError> {
+    kind.resolve(raw).map_err(|e| {
+        let path = failing_path(kind, raw, &e).join(".");
+        ParamError::new(path, strip_param_prefix(&e.message).to_string())
+    })
+}
+
 /// The dotted parameter path a [`ParamError`] is about. Kinds give it for range errors;
 /// serde's type errors name no field, so the path is found by resolving each key alone
 /// (descending into nested mappings while the lone key still fails).

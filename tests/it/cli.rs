@@ -200,6 +200,10 @@ fn exec_runs_one_kind_on_files() {
     let r = p.run(&["exec", "constant", "--set", "rows=0", "--out", "z"]);
     assert_eq!(r.code, 2);
     assert!(r.stderr.contains("must be between 1 and 1000000"), "{}", r.stderr);
+    // A type error names the parameter, as in a pipeline file.
+    let r = p.run(&["exec", "pick_sim", "--set", "tasks=[pick, jump]", "--out", "z"]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("parameter `tasks`: unknown variant `jump`"), "{}", r.stderr);
     let r = p.run(&["exec", "fail", "--out", "z"]);
     assert_eq!(r.code, 1);
     assert!(r.stderr.contains("the fail stage gave up: failed on purpose"), "{}", r.stderr);
