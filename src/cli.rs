@@ -59,7 +59,8 @@ pub enum Command {
         /// Recompute this stage (or instance) even when it is cached (repeatable)
         #[arg(long, value_name = "STAGE")]
         force: Vec<String>,
-        /// Worker threads [default: the number of cores]
+        /// Stages run at once, and threads for their inner parallelism [default: the number of
+        /// cores]
         #[arg(long, short = 'j', value_name = "N")]
         jobs: Option<usize>,
         /// Say what would run, run nothing

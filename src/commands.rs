@@ -197,6 +197,10 @@ fn run(
     cache_args: &CacheArgs,
 ) -> Result<u8> {
     let How { jobs, dry_run, save_every, json, quiet, .. } = *how;
+    if let Some(n) = jobs.filter(|&n| n > 0) {
+        // Before anything hashes in parallel, so that the stages' pool has `--jobs` threads.
+        engine::exec::init_pool(n);
+    }
     let plan = load(registry, file, set)?;
     let force = stage_set(&plan, force, "--force")?;
     let only = if only.is_empty() { None } else { Some(stage_set(&plan, only, "--only")?) };

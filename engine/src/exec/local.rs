@@ -1,7 +1,11 @@
 //! Executors: where jobs run. The scheduler hands each ready job to an [`Executor`] and reads
-//! back what happens to it as [`Message`]s, in one place (cargo's job queue is the model); the
-//! local executor runs jobs on a rayon pool, whose threads the stages also use for their inner
-//! parallelism.
+//! back what happens to it as [`Message`]s, in one place (cargo's job queue is the model).
+//!
+//! The local executor runs jobs on its own threads, `jobs` of them, and the stages' inner
+//! parallelism runs on rayon's global pool. A stage never runs on a pool thread: a pool thread
+//! that waits for its own parallel work takes other queued work meanwhile, and if that were a
+//! whole stage (a training of minutes), the waiting stage would wait for it too. Stage
+//! threads only block while the pool works for them.
 
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::{Arc, Mutex};
@@ -41,53 +45,80 @@ pub trait Executor {
     fn next(&mut self) -> Option<Message>;
 }
 
-/// The local executor: every submitted job runs at once on the rayon pool of `scope`.
-pub struct Local<'s, 'a, 'r> {
-    scope: &'s rayon::Scope<'a>,
-    plan: &'a Plan<'r>,
-    store: &'a Arc<dyn Store>,
-    start: Instant,
+/// A submitted job on its way to a stage thread.
+pub struct Task {
+    stage: usize,
+    job: Job,
+    reports: Sender<Message>,
+}
+
+/// The local executor: submitted jobs queue for the threads running [`stage_thread`].
+pub struct Local {
+    tasks: Sender<Task>,
     tx: Sender<Message>,
     rx: Receiver<Message>,
     in_flight: usize,
 }
 
-impl<'s, 'a, 'r> Local<'s, 'a, 'r> {
-    pub fn new(
-        scope: &'s rayon::Scope<'a>,
-        plan: &'a Plan<'r>,
-        store: &'a Arc<dyn Store>,
-        start: Instant,
-    ) -> Self {
+impl Local {
+    /// An executor feeding `tasks`, the queue the stage threads take jobs from.
+    pub fn new(tasks: Sender<Task>) -> Self {
         let (tx, rx) = channel();
-        Self { scope, plan, store, start, tx, rx, in_flight: 0 }
+        Self { tasks, tx, rx, in_flight: 0 }
     }
 }
 
-impl Executor for Local<'_, '_, '_> {
+/// The body of a stage thread: takes jobs from `tasks` and runs them until the queue closes.
+pub fn stage_thread(
+    tasks: &Mutex<Receiver<Task>>,
+    plan: &Plan<'_>,
+    store: &Arc<dyn Store>,
+    start: Instant,
+) {
+    loop {
+        let next = match tasks.lock() {
+            Ok(rx) => rx.recv(),
+            Err(_) => return,
+        };
+        let Ok(task) = next else { return };
+        run_task(task, plan, store, start);
+    }
+}
+
+fn run_task(task: Task, plan: &Plan<'_>, store: &Arc<dyn Store>, start: Instant) {
+    let Task { stage, job, reports: tx } = task;
+    let kind = plan.stages[stage].kind;
+    let key = job.key();
+    let looked_up = start.elapsed().as_secs_f64();
+    let began = Mutex::new(None);
+    let on_start = || {
+        let at = start.elapsed().as_secs_f64();
+        if let Ok(mut b) = began.lock() {
+            *b = Some(at);
+        }
+        let _ = tx.send(Message { stage, report: Report::Started { key, at } });
+    };
+    let progress = Arc::new(Progress::new(stage, tx.clone()));
+    let env = JobEnv { progress, on_start: &on_start };
+    let outcome = execute(&job, kind, store, &env);
+    let started = began.lock().ok().and_then(|b| *b).unwrap_or(looked_up);
+    let finished = start.elapsed().as_secs_f64();
+    let report = Report::Finished { outcome, started, finished };
+    let _ = tx.send(Message { stage, report });
+}
+
+impl Executor for Local {
     fn submit(&mut self, stage: usize, job: Job) {
-        let (kind, store, start, tx) =
-            (self.plan.stages[stage].kind, self.store, self.start, self.tx.clone());
         self.in_flight += 1;
-        let key = job.key();
-        self.scope.spawn(move |_| {
-            let looked_up = start.elapsed().as_secs_f64();
-            let began = Mutex::new(None);
-            let on_start = || {
-                let at = start.elapsed().as_secs_f64();
-                if let Ok(mut b) = began.lock() {
-                    *b = Some(at);
-                }
-                let _ = tx.send(Message { stage, report: Report::Started { key, at } });
-            };
-            let progress = Arc::new(Progress::new(stage, tx.clone()));
-            let env = JobEnv { progress, on_start: &on_start };
-            let outcome = execute(&job, kind, store, &env);
-            let started = began.lock().ok().and_then(|b| *b).unwrap_or(looked_up);
-            let finished = start.elapsed().as_secs_f64();
-            let report = Report::Finished { outcome, started, finished };
-            let _ = tx.send(Message { stage, report });
-        });
+        let task = Task { stage, job, reports: self.tx.clone() };
+        if let Err(std::sync::mpsc::SendError(task)) = self.tasks.send(task) {
+            // No stage thread is left (they only stop when the queue closes): report the job
+            // as failed rather than wait for it forever.
+            let chain = vec!["the stage threads stopped: this is a bug in pipeline".to_string()];
+            let outcome = JobOutcome::Failed { key: task.job.key(), chain };
+            let report = Report::Finished { outcome, started: 0.0, finished: 0.0 };
+            let _ = self.tx.send(Message { stage: task.stage, report });
+        }
     }
 
     fn next(&mut self) -> Option<Message> {

@@ -1,5 +1,6 @@
 //! Execution: a scheduler that hands every ready stage's job to an executor (by default the
-//! local rayon pool) and turns what comes back into events.
+//! local one: stage threads, with rayon's global pool for the stages' inner parallelism) and
+//! turns what comes back into events.
 //!
 //! The parts follow the work: [`schedule`] keeps the state of every stage, builds a stage's
 //! job when its inputs exist (its key comes from the digests its producers actually wrote, so
@@ -58,8 +59,8 @@ pub struct RunReport {
 pub enum ExecError {
     #[error(transparent)]
     Cache(#[from] CacheError),
-    #[error("cannot start the worker threads")]
-    Pool(#[from] rayon::ThreadPoolBuildError),
+    #[error("cannot start the stage threads")]
+    Threads(#[source] std::io::Error),
 }
 
 /// Run `plan` against `store` on the local pool, reporting each event to `emit`. The last
@@ -75,13 +76,30 @@ pub fn run(
     } else {
         options.jobs
     };
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
-        .thread_name(|i| format!("pipeline-{i}"))
-        .build()?;
+    init_pool(jobs);
     let start = Instant::now();
-    pool.in_place_scope(|scope| {
-        let mut local = Local::new(scope, plan, store, start);
+    let (tasks, queue) = std::sync::mpsc::channel();
+    let queue = std::sync::Mutex::new(queue);
+    std::thread::scope(|s| {
+        for i in 0..jobs {
+            let queue = &queue;
+            std::thread::Builder::new()
+                .name(format!("pipeline-stage-{i}"))
+                .spawn_scoped(s, move || local::stage_thread(queue, plan, store, start))
+                .map_err(ExecError::Threads)?;
+        }
+        let mut local = Local::new(tasks);
         schedule::drive(plan, store.as_ref(), &mut local, options, emit)
+        // `local` drops here: the queue closes and the stage threads end.
     })
+}
+
+/// Sizes rayon's global pool, where stages run their inner parallelism, to `threads` (its
+/// threads named `pipeline-N`). The pool is built once per process: after the first call (or
+/// any earlier use of rayon) the size stays, which changes speed, never results.
+pub fn init_pool(threads: usize) {
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("pipeline-{i}"))
+        .build_global();
 }
