@@ -1,7 +1,7 @@
 //! The stage kinds, one per file, grouped in one folder per model family (`gan/`,
 //! `geometry/`, `video/`, `visuomotor/`), and the registry that lists them. What several
 //! families use stays at the top: the artifact tables (`artifacts/`), the evaluation kinds
-//! (`histogram`, `summary`, `compare`, with `series`, `figure` and `fonts`), the training kinds'
+//! (`histogram`, `summary`, `compare`, with `series`, `figure`, `sheet` and `fonts`), the training kinds'
 //! engine side (`training`) and the test kinds. A family never imports another family's stage
 //! files for shared machinery; the domain code lives in the crates beside this one (`geometry`,
 //! `grasp`, `train`, `gan`, `video`, `visuomotor`).
@@ -14,6 +14,7 @@ pub mod gan;
 pub mod geometry;
 pub mod histogram;
 mod series;
+pub mod sheet;
 pub mod summary;
 pub mod training;
 pub mod training_curves;

@@ -16,7 +16,6 @@
 //! where a frame has at most 256, else NeuQuant's (fixed speed), so its bytes are deterministic.
 
 mod curves;
-mod sheet;
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -32,7 +31,7 @@ use super::metrics::{MetricRow, METRICS};
 use super::predictions::{PredictionsView, PREDICTIONS};
 use crate::artifacts::{FIGURE, GIF, SVG};
 use crate::figure::Drawing;
-use sheet::{Block, Notice, Row, Sheet};
+use crate::sheet::{self, Block, Notice, Row, Sheet};
 
 /// The `video_figures` kind.
 pub struct VideoFigures;

@@ -4,8 +4,8 @@
 
 use std::collections::BTreeMap;
 
-use super::sheet::{BLOCK_GAP, CAPTION, GAP, HEADER, LABEL_WIDTH, MARGIN, NOTICE_SIZE};
 use super::*;
+use crate::sheet::{self, BLOCK_GAP, CAPTION, GAP, HEADER, LABEL_WIDTH, MARGIN, NOTICE_SIZE};
 use crate::video::frames;
 use crate::video::metrics;
 use crate::video::predictions::{self, Prediction};

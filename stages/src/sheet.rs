@@ -1,11 +1,14 @@
-//! Sheets of frames: blocks of labeled rows and columns of images, each image upscaled with
-//! nearest neighbour and copied pixel for pixel; a text-only [`Notice`]; and sheets as the
-//! frames of an animated GIF.
+//! Sheets of frames, for every figure of images (`video_figures`' strips and probes,
+//! `vaegan_figures`' reconstructions): blocks of labeled rows and columns of images, each image
+//! upscaled with nearest neighbour and copied pixel for pixel, so that a cell of the PNG holds
+//! exactly the image's colors; a text-only [`Notice`]; and sheets as the frames of an animated
+//! GIF.
 //!
 //! The layout, from the top: [`MARGIN`], the title ([`TITLE`] high, when there is one), then
-//! per block its caption ([`CAPTION`]), its column labels ([`HEADER`]) and its rows of cells
-//! `n·scale` square, [`GAP`] apart, blocks [`BLOCK_GAP`] apart, and [`MARGIN`] at the bottom.
-//! From the left: [`MARGIN`], the row labels ([`LABEL_WIDTH`]), the cells, [`MARGIN`].
+//! per block its caption ([`CAPTION`]), its column labels ([`HEADER`], none for a block without
+//! column labels) and its rows of cells `n·scale` square, [`GAP`] apart, blocks [`BLOCK_GAP`]
+//! apart, and [`MARGIN`] at the bottom. From the left: [`MARGIN`], the row labels
+//! ([`LABEL_WIDTH`]), the cells, [`MARGIN`].
 
 use engine::StageError;
 use plotters::coord::Shift;
@@ -34,7 +37,7 @@ pub struct Row<'a> {
     pub cells: Vec<Option<&'a [u8]>>,
 }
 
-/// Rows under a caption and column labels.
+/// Rows under a caption and column labels (none: no header row, the rows follow the caption).
 pub struct Block<'a> {
     pub caption: String,
     pub columns: Vec<String>,
@@ -69,14 +72,14 @@ impl Sheet<'_> {
     }
 
     fn block_height(&self, block: &Block) -> u32 {
-        CAPTION + HEADER + self.span(block.rows.len())
+        CAPTION + header(block) + self.span(block.rows.len())
     }
 
-    /// The top left corner of cell (`row`, `col`) of a block whose top is `top`.
-    fn cell_origin(&self, top: u32, row: usize, col: usize) -> (i32, i32) {
+    /// The top left corner of cell (`row`, `col`) of `block`, whose top is `top`.
+    fn cell_origin(&self, block: &Block, top: u32, row: usize, col: usize) -> (i32, i32) {
         let step = self.cell() + GAP;
         let x = MARGIN + LABEL_WIDTH + col as u32 * step;
-        let y = top + CAPTION + HEADER + row as u32 * step;
+        let y = top + CAPTION + header(block) + row as u32 * step;
         (x as i32, y as i32)
     }
 
@@ -112,7 +115,7 @@ impl Sheet<'_> {
         let y = (top + CAPTION / 2) as i32;
         root.draw(&Text::new(block.caption.as_str(), (MARGIN as i32, y), caption))?;
         for (col, label) in block.columns.iter().enumerate() {
-            let (x, _) = self.cell_origin(top, 0, col);
+            let (x, _) = self.cell_origin(block, top, 0, col);
             let size = fitted_size(root, label, 12.0, 6.0, f64::from(cell.max(1)));
             let style = TextStyle::from(("sans-serif", size).into_font())
                 .pos(Pos::new(HPos::Center, VPos::Center));
@@ -120,14 +123,14 @@ impl Sheet<'_> {
             root.draw(&Text::new(label.as_str(), (x + cell / 2, y), style))?;
         }
         for (r, row) in block.rows.iter().enumerate() {
-            let (_, y) = self.cell_origin(top, r, 0);
+            let (_, y) = self.cell_origin(block, top, r, 0);
             let size = fitted_size(root, &row.label, 13.0, 7.0, f64::from(LABEL_WIDTH - 10));
             let style = TextStyle::from(("sans-serif", size).into_font())
                 .pos(Pos::new(HPos::Right, VPos::Center));
             let x = (MARGIN + LABEL_WIDTH - 6) as i32;
             root.draw(&Text::new(row.label.as_str(), (x, y + cell / 2), style))?;
             for (c, image) in row.cells.iter().enumerate() {
-                let origin = self.cell_origin(top, r, c);
+                let origin = self.cell_origin(block, top, r, c);
                 match image {
                     Some(image) => self.draw_image(root, origin, image)?,
                     None => {
@@ -138,6 +141,15 @@ impl Sheet<'_> {
             }
         }
         Ok(())
+    }
+}
+
+/// The height of a block's column labels: [`HEADER`], or 0 when it has none.
+fn header(block: &Block) -> u32 {
+    if block.columns.is_empty() {
+        0
+    } else {
+        HEADER
     }
 }
 
