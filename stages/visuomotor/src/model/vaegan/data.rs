@@ -38,6 +38,27 @@ impl FrameSet {
         Tensor::from_vec(out, (n, 3, s, s), device)
     }
 
+    /// The inverse of [`FrameSet::to_tensor`]: images (N, 3, S, S) in [−1, 1] as 8-bit HWC,
+    /// one after the other, each value `(v + 1)·127.5` rounded and clamped to 0…255.
+    pub fn to_pixels(images: &Tensor) -> Result<Vec<u8>> {
+        let (n, c, s, s2) = images.dims4()?;
+        if c != 3 || s != s2 {
+            candle_core::bail!("images of shape {:?}, expected (N, 3, S, S)", images.dims());
+        }
+        let v = images.flatten_all()?.to_dtype(candle_core::DType::F32)?.to_vec1::<f32>()?;
+        let mut out = vec![0u8; n * s * s * 3];
+        for k in 0..n {
+            for ch in 0..3 {
+                for p in 0..s * s {
+                    let x = v[(k * 3 + ch) * s * s + p];
+                    out[(k * s * s + p) * 3 + ch] =
+                        ((x + 1.0) * 127.5).round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// The frames at `rows` as a batch for `objects` objects and `colours` colours.
     pub fn batch(
         &self,
@@ -136,5 +157,18 @@ mod tests {
             [1, 10]
         );
         assert_eq!(b.frames.get(1).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap(), v);
+    }
+
+    #[test]
+    fn pixels_come_back_from_tensors_rounded_and_clamped() {
+        let px: Vec<u8> = (0..2 * 3 * 3 * 3).map(|i| (i * 37 % 256) as u8).collect();
+        let t = FrameSet::to_tensor(&px, 2, 3, &Device::Cpu).unwrap();
+        assert_eq!(FrameSet::to_pixels(&t).unwrap(), px);
+        // One 1×1 image: R beyond 1 clamps to 255, G below −1 to 0, B 0 rounds to 128.
+        let t = Tensor::new(&[1.5f32, -2.0, 0.0], &Device::Cpu).unwrap();
+        let t = t.reshape((1, 3, 1, 1)).unwrap();
+        assert_eq!(FrameSet::to_pixels(&t).unwrap(), [255, 0, 128]);
+        let flat = Tensor::zeros((1, 6, 2, 2), candle_core::DType::F32, &Device::Cpu).unwrap();
+        assert!(FrameSet::to_pixels(&flat).is_err());
     }
 }

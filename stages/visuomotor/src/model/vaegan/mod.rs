@@ -221,6 +221,14 @@ impl VaeGan {
         Ok((z, mu, log_sigma))
     }
 
+    /// The reconstructions of a batch's frames: the posterior mean μ of E(x, command) through
+    /// G(μ, command), both in evaluation mode (batch-norm running statistics, no spectral-norm
+    /// power step), as G's (N, 6, S, S) output: no noise is drawn and no state changes.
+    pub fn reconstruct(&mut self, b: &Batch) -> Result<Tensor> {
+        let (mu, _) = self.encoder.forward(&b.frames, &b.one_hots, Pass::EVAL)?;
+        self.generator.forward(&mu, &b.one_hots, Pass::EVAL)
+    }
+
     /// The masked and the full frame of G's output (N, 6, S, S).
     pub fn split(out: &Tensor) -> Result<(Tensor, Tensor)> {
         Ok((out.narrow(1, 0, 3)?, out.narrow(1, 3, 3)?))
