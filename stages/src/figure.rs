@@ -1,6 +1,9 @@
 //! What every figure shares: a [`Drawing`] is drawn once for PNG (plotters' bitmap backend,
 //! encoded with fixed settings, so the same pixels always give the same bytes) and once for SVG
-//! from the same code; the series palette; and number formatting for legends and ticks.
+//! from the same code; the series palette; the order of named inputs ([`named_order`]); and
+//! number formatting for legends and ticks.
+
+use std::collections::BTreeMap;
 
 use engine::StageError;
 use plotters::coord::Shift;
@@ -82,6 +85,41 @@ pub fn series_color(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
+/// The order in which a figure draws the inputs connected under `connected` (the names of a
+/// variadic port, `what` saying what they are: "checkpoint", "table"): the names in `order`
+/// first, in that order, then the others in the order given. An error when `order` or the keys
+/// of `labels` name an input that is not connected, or when nothing is connected.
+pub fn named_order<'a>(
+    connected: &[&'a str],
+    order: &[String],
+    labels: &BTreeMap<String, String>,
+    what: &str,
+) -> Result<Vec<&'a str>, StageError> {
+    if connected.is_empty() {
+        return Err(StageError::failed(format!("no {what} connected: connect at least one")));
+    }
+    let unknown = |param: &str, name: &str| {
+        StageError::failed(format!(
+            "`{param}` names {what} `{name}`, which is not connected (connected: {})",
+            connected.join(", ")
+        ))
+    };
+    let mut out: Vec<&str> = Vec::with_capacity(connected.len());
+    for wanted in order {
+        let Some(&name) = connected.iter().find(|n| **n == wanted.as_str()) else {
+            return Err(unknown("order", wanted));
+        };
+        if !out.contains(&name) {
+            out.push(name);
+        }
+    }
+    if let Some(name) = labels.keys().find(|k| !connected.contains(&k.as_str())) {
+        return Err(unknown("labels", name));
+    }
+    out.extend(connected.iter().filter(|n| !order.iter().any(|o| o.as_str() == **n)));
+    Ok(out)
+}
+
 /// The stage error for a failed drawing on the `what` ("PNG", "SVG") backend.
 pub fn drawing_failed<E: std::error::Error + Send + Sync>(
     what: &str,
@@ -147,9 +185,52 @@ fn trim_zeros(s: &str) -> &str {
     }
 }
 
+/// What figure tests share: reading a PNG back.
+#[cfg(test)]
+pub(crate) mod testing {
+    /// A PNG's width, height and 8-bit RGB pixels (rows top to bottom).
+    pub fn decode_png(bytes: &[u8]) -> (u32, u32, Vec<u8>) {
+        let mut reader = png::Decoder::new(bytes).read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!(info.color_type, png::ColorType::Rgb);
+        buf.truncate(info.buffer_size());
+        (info.width, info.height, buf)
+    }
+
+    /// The bytes of the file output `port`.
+    pub fn file<'a>(outputs: &'a engine::Outputs, port: &str) -> &'a [u8] {
+        match &outputs[port] {
+            engine::Artifact::File(bytes) => bytes,
+            other => panic!("expected a file at `{port}`, got {other:?}"),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn named_inputs_are_ordered_and_unknown_names_refused() {
+        let connected = ["acgan", "none", "sagan"];
+        let labels = BTreeMap::from([("none".to_string(), "no attention".to_string())]);
+        let order = |o: &[&str]| {
+            let o: Vec<String> = o.iter().map(|s| s.to_string()).collect();
+            named_order(&connected, &o, &labels, "checkpoint").map_err(|e| e.to_string())
+        };
+        assert_eq!(order(&[]).unwrap(), ["acgan", "none", "sagan"]);
+        assert_eq!(order(&["sagan", "none", "sagan"]).unwrap(), ["sagan", "none", "acgan"]);
+        let e = order(&["biggan"]).unwrap_err();
+        assert!(
+            e.contains("`order` names checkpoint `biggan`") && e.contains("acgan, none"),
+            "{e}"
+        );
+        let bad = BTreeMap::from([("nil".to_string(), String::new())]);
+        let e = named_order(&connected, &[], &bad, "table").unwrap_err().to_string();
+        assert!(e.contains("`labels` names table `nil`"), "{e}");
+        assert!(named_order(&[], &[], &BTreeMap::new(), "table").is_err());
+    }
 
     #[test]
     fn a_long_caption_shrinks_to_fit_and_a_short_one_keeps_its_size() {
