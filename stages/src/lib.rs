@@ -52,6 +52,8 @@ pub fn registry() -> Registry {
     r.register::<visuomotor::motor::Encode>();
     r.register::<visuomotor::motor::TrainMotor>();
     r.register::<visuomotor::evaluate_policy::EvaluatePolicy>();
+    r.register::<visuomotor::vaegan_figures::VaeGanFigures>();
+    r.register::<visuomotor::success_figure::SuccessFigure>();
     #[cfg(feature = "test-stages")]
     test_kinds(&mut r);
     r

@@ -274,8 +274,13 @@ fn success_table(
         Arc::new(UInt32Array::from_iter_values(counts.values().map(|v| v.1))),
         Arc::new(Float64Array::from_iter_values(counts.values().map(|v| v.1 as f64 / v.0 as f64))),
     ];
+    RecordBatch::try_new(Arc::new(success_schema()), columns)
+}
+
+/// The schema of the `success` table (see the module documentation).
+pub fn success_schema() -> Schema {
     let utf8 = |n: &str| Field::new(n, DataType::Utf8, false);
-    let schema = Schema::new(vec![
+    Schema::new(vec![
         utf8("policy"),
         utf8("object"),
         utf8("colour"),
@@ -284,8 +289,7 @@ fn success_table(
         Field::new("episodes", DataType::UInt32, false),
         Field::new("successes", DataType::UInt32, false),
         Field::new("rate", DataType::Float64, false),
-    ]);
-    RecordBatch::try_new(Arc::new(schema), columns)
+    ])
 }
 
 #[cfg(test)]

@@ -1,13 +1,17 @@
 //! The visuomotor family (`specs/visuomotor.md`, seed 001): the stage kinds `pick_sim`,
-//! `train_vaegan`, `encode`, `train_motor` and `evaluate_policy`, and the artifacts `demos`,
-//! `latents` and `success`. The simulator itself lives in the `visuomotor` crate; these files are the
-//! adapters to tables.
+//! `train_vaegan`, `encode`, `train_motor` and `evaluate_policy`, the figures
+//! `vaegan_figures` (reconstructions per checkpoint) and `success_figure` (success rates per
+//! policy; the GAN variants' loss curves are a `training_curves` stage over their logs), and the
+//! artifacts `demos`, `latents` and `success`. The simulator itself lives in the `visuomotor`
+//! crate; these files are the adapters to tables.
 
 pub mod demos;
 pub mod evaluate_policy;
 pub mod motor;
 pub mod pick_sim;
+pub mod success_figure;
 pub mod train_vaegan;
+pub mod vaegan_figures;
 
 /// What the visuomotor kinds' tests share: running a kind, and a small trained pipeline.
 #[cfg(test)]
