@@ -332,3 +332,44 @@ fn parameters_have_defaults_and_are_validated() {
     }
     assert!(kind.resolve(&serde_json::json!({ "smoothing": 3 })).is_err());
 }
+
+#[test]
+fn vaegan_logs_of_the_gan_variants_overlay_with_a_panel_per_loss() {
+    use crate::visuomotor::train_vaegan::{log_table, LogRow};
+    use visuomotor::model::vaegan::Losses;
+    // Two variants over the same iterations, as train_vaegan logs them.
+    let log = |offset: f32| {
+        let rows: Vec<LogRow> = (1..=20u64)
+            .map(|i| {
+                let t = i as f32;
+                LogRow {
+                    iteration: i,
+                    losses: Losses {
+                        d: 1.0 + offset - 0.01 * t,
+                        kl: 0.1 * t,
+                        reconstruction: 0.5 / t + offset,
+                        cycle: 0.05,
+                        adv: 0.7 + 0.02 * t.sin(),
+                        feature_matching: 0.01 * t,
+                    },
+                }
+            })
+            .collect();
+        log_table(&rows).unwrap()
+    };
+    let logs = [("sagan", log(0.0)), ("acgan", log(0.3))];
+    let params = TrainingCurvesParams { order: vec!["sagan".into()], ..Default::default() };
+    let f = figure(&logs, &params);
+    // loss_d in the discriminator panel, then one panel per other loss.
+    assert_eq!(f.panels(), 6);
+    let svg = f.svg().unwrap();
+    for title in ["discriminator loss", "kl", "reconstruction", "cycle", "adv", "feature_matching"]
+    {
+        assert!(svg.contains(title), "{title}");
+    }
+    assert!(svg.contains("sagan (20 iterations)") && svg.contains("acgan (20 iterations)"));
+    let out = run(&params, &logs);
+    let (w, h, rgb) = decode(file(&out, "figure"));
+    assert_eq!((w, h), f.size());
+    assert!(has_color(&rgb, series_color(0)) && has_color(&rgb, series_color(1)));
+}
