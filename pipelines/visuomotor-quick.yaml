@@ -9,7 +9,8 @@
 #
 # Far smaller than the seed: one demonstration per task, object and colour (60 of 40 frames)
 # at 32×32, the networks at a quarter of the spec's channels, a few hundred iterations. Not
-# yet here: the RL sampling module and the figures.
+# yet here: the RL sampling module. The figures: reconstructions (masked and full) of both
+# VAE-GANs, their loss curves over the same iterations, and the success tables as bars.
 name: visuomotor-quick
 seed: 1
 stages:
@@ -64,7 +65,46 @@ stages:
     kind: evaluate_policy
     with: { policy: expert, episodes: 5, resolution: 32 }
 
+  # The figures.
+  reconstructions:
+    kind: vaegan_figures
+    inputs: { demos: demos.demos, teacher: vaegan.checkpoint, none: vaegan_none.checkpoint }
+    with:
+      title: "VAE-GAN reconstructions of demonstration frames (posterior mean, eval mode)"
+      order: [teacher, none]
+      labels:
+        teacher: "attention: teacher"
+        none: "attention: none, channels 0-2 trained on the whole frame"
+  curves:
+    kind: training_curves
+    inputs: { teacher: vaegan.log, none: vaegan_none.log }
+    with:
+      title: "VAE-GAN losses: teacher attention against none (same iterations)"
+      moving_average: 10
+      order: [teacher, none]
+      labels: { teacher: "sagan, attention: teacher", none: "sagan, attention: none" }
+  success_figure:
+    kind: success_figure
+    inputs:
+      teacher: success.success
+      none: success_none.success
+      bilstm: success_bilstm.success
+      expert: success_expert.success
+    with:
+      title: "Closed-loop success per object (successes/episodes over each bar)"
+      order: [teacher, none, bilstm, expert]
+      labels:
+        teacher: "attention, LSTM"
+        none: "no attention, LSTM"
+        bilstm: "attention, BiLSTM"
+        expert: "scripted expert"
+
 outputs:
+  reconstructions.reconstructions: results/visuomotor-quick/reconstructions.png
+  curves.figure: results/visuomotor-quick/curves.png
+  curves.svg: results/visuomotor-quick/curves.svg
+  success_figure.figure: results/visuomotor-quick/success.png
+  success_figure.svg: results/visuomotor-quick/success.svg
   success.success: results/visuomotor-quick/success_teacher.parquet
   success_bilstm.success: results/visuomotor-quick/success_bilstm.parquet
   success_none.success: results/visuomotor-quick/success_none.parquet

@@ -109,6 +109,18 @@ fn stages_lists_kinds_ports_and_params() {
         params.iter().any(|p| p["name"] == "meta.label" && p["default"] == "constant"),
         "{params:?}"
     );
+    // The visuomotor figures, with their variadic inputs beside the named ones.
+    let kind =
+        |name: &str| v["kinds"].as_array().unwrap().iter().find(|k| k["kind"] == name).cloned();
+    let recon = kind("vaegan_figures").expect("vaegan_figures is listed");
+    assert_eq!(recon["outputs"][0]["name"], "reconstructions");
+    let inputs: Vec<&str> =
+        recon["inputs"].as_array().unwrap().iter().map(|i| i["name"].as_str().unwrap()).collect();
+    assert_eq!(inputs, ["demos", "checkpoints"]);
+    let bars = kind("success_figure").expect("success_figure is listed");
+    let outputs: Vec<&str> =
+        bars["outputs"].as_array().unwrap().iter().map(|o| o["name"].as_str().unwrap()).collect();
+    assert_eq!(outputs, ["figure", "svg"]);
     let text = p.run(&["stages", "sum"]).ok().stdout;
     assert!(text.starts_with("sum (version 1): "), "{text}");
     assert!(text.contains("terms") && text.contains("any names"), "{text}");

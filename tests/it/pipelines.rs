@@ -451,4 +451,19 @@ fn tiny_visuomotor_quick_pipeline_runs_end_to_end_twice() {
         2,
         "the expert picks the box in both conditions"
     );
+    // The figures decode: 8 frames of 32×32 at scale 3 over the frames and both VAE-GANs' two
+    // rows; one panel per condition of the success bars; six loss panels.
+    let size = |name: &str| {
+        report::png_size(
+            &std::fs::read(p.join(&format!("results/visuomotor-quick/{name}"))).unwrap(),
+        )
+    };
+    let (w, h) = size("reconstructions.png");
+    assert_eq!(w, 2 * 8 + 150 + 8 * 96 + 7 * 4, "{w}x{h}");
+    assert!(h > 6 * 96, "{w}x{h}");
+    let (w, h) = size("success.png");
+    assert!(w == 960 && h > 2 * 260, "{w}x{h}");
+    let (w, h) = size("curves.png");
+    assert!(w == 960 && h > 6 * 220, "{w}x{h}");
+    assert!(p.join("results/visuomotor-quick/success.svg").exists());
 }

@@ -129,7 +129,7 @@ pub fn structure(html: &str) -> Checked {
 }
 
 /// Decodes a PNG fully; its size.
-fn png_size(bytes: &[u8]) -> (u32, u32) {
+pub(crate) fn png_size(bytes: &[u8]) -> (u32, u32) {
     let mut reader = png::Decoder::new(bytes).read_info().unwrap();
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader.next_frame(&mut buf).unwrap();
