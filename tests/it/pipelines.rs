@@ -92,6 +92,23 @@ const TINY_GRASP: [&str; 9] = [
 
 /// Copies the shipped pipeline `file` into `p` and runs it, shrunk by `sets`, twice: the first
 /// run makes every output, the second executes nothing.
+/// Runs `file` in `p` with `--set` for each of `sets`, twice: the first run runs every stage
+/// (their number is returned), the second runs none.
+fn runs_then_cached(p: &Project, file: &str, sets: &[String]) -> usize {
+    let mut args = vec!["run", file, "--json"];
+    for s in sets {
+        args.extend(["--set", s.as_str()]);
+    }
+    let first = p.run(&args);
+    assert_eq!(first.code, 0, "{file}: {}\n{}", first.stderr, first.stdout);
+    let ran = first.with_status("ran").len();
+    assert_eq!(ran, first.statuses().len(), "{file}: {}", first.stdout);
+    let second = p.run(&args);
+    assert_eq!(second.code, 0, "{file}: {}", second.stderr);
+    assert!(second.with_status("ran").is_empty(), "{file} second run: {}", second.stdout);
+    ran
+}
+
 fn run_tiny(p: &Project, file: &str, sets: &[String], results: &str) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
@@ -236,22 +253,13 @@ fn tiny_video_data_pipeline_runs_end_to_end_twice() {
     let p = Project::new();
     let file = "video-data.yaml";
     p.file(file, &std::fs::read_to_string(root.join("pipelines").join(file)).unwrap());
-    let mut args = vec!["run", file, "--json"];
     let sets = ["train.sequences=2", "test_seen.sequences=2", "test_novel.sequences=2"];
     let sets: Vec<String> = sets
         .iter()
         .chain(&["train.length=3", "test_seen.length=3", "test_novel.length=3"])
         .map(|s| s.to_string())
         .collect();
-    for s in &sets {
-        args.extend(["--set", s.as_str()]);
-    }
-    let first = p.run(&args);
-    assert_eq!(first.code, 0, "{}\n{}", first.stderr, first.stdout);
-    assert_eq!(first.with_status("ran").len(), 3, "{}", first.stdout);
-    let second = p.run(&args);
-    assert_eq!(second.code, 0, "{}", second.stderr);
-    assert!(second.with_status("ran").is_empty(), "second run: {}", second.stdout);
+    assert_eq!(runs_then_cached(&p, file, &sets), 3);
     for split in ["train", "test_seen", "test_novel"] {
         let t = read_table(&p.join(&format!("results/video/frames_{split}.parquet")));
         assert_eq!(t.num_rows(), 6, "{split}");
@@ -281,16 +289,7 @@ fn tiny_video_quick_pipeline_runs_end_to_end_twice() {
             sets.push(format!("{stage}.{kv}"));
         }
     }
-    let mut args = vec!["run", file, "--json"];
-    for s in &sets {
-        args.extend(["--set", s.as_str()]);
-    }
-    let first = p.run(&args);
-    assert_eq!(first.code, 0, "{}\n{}", first.stderr, first.stdout);
-    assert_eq!(first.with_status("ran").len(), first.statuses().len(), "{}", first.stdout);
-    let second = p.run(&args);
-    assert_eq!(second.code, 0, "{}", second.stderr);
-    assert!(second.with_status("ran").is_empty(), "second run: {}", second.stdout);
+    runs_then_cached(&p, file, &sets);
     let metrics = |name: &str| read_table(&p.join(&format!("results/video-quick/{name}.parquet")));
     let rows = |t: &arrow::record_batch::RecordBatch| -> Vec<(String, String, u16)> {
         use arrow::array::AsArray;
@@ -427,16 +426,7 @@ fn tiny_visuomotor_quick_pipeline_runs_end_to_end_twice() {
                 .map(|kv| format!("{stage}.{kv}")),
         );
     }
-    let mut args = vec!["run", file, "--json"];
-    for s in &sets {
-        args.extend(["--set", s.as_str()]);
-    }
-    let first = p.run(&args);
-    assert_eq!(first.code, 0, "{}\n{}", first.stderr, first.stdout);
-    assert_eq!(first.with_status("ran").len(), first.statuses().len(), "{}", first.stdout);
-    let second = p.run(&args);
-    assert_eq!(second.code, 0, "{}", second.stderr);
-    assert!(second.with_status("ran").is_empty(), "second run: {}", second.stdout);
+    runs_then_cached(&p, file, &sets);
     use arrow::array::AsArray;
     for (name, policy) in [
         ("success_teacher", "learned"),
