@@ -167,10 +167,7 @@ impl StageKind for EvaluatePolicy {
         };
         let resolution = learned.as_ref().map_or(p.resolution as usize, |l| l.resolution);
         // Evaluation scenes come from their own seed, never the demonstrations' streams.
-        let mut h = blake3::Hasher::new();
-        h.update(b"pipeline/evaluate_policy/v1\0");
-        h.update(&ctx.seed().to_le_bytes());
-        let base = u64::from_le_bytes(h.finalize().as_bytes()[..8].try_into().expect("8 bytes"));
+        let base = derived_seed("pipeline/evaluate_policy/v1", ctx.seed());
         let mut cells = Vec::new();
         for task in &p.tasks {
             for object in &p.objects {
@@ -214,6 +211,17 @@ impl StageKind for EvaluatePolicy {
         let table = success_table(policy, &cells, &outcomes).map_err(StageError::other)?;
         Ok(Outputs::from([("success".to_string(), Artifact::Table(table))]))
     }
+}
+
+/// A seed of its own for a stage's episodes: the first 8 bytes of blake3 over `tag`, a zero
+/// byte and `seed`, so that no scene of one purpose (evaluation, RL training) is another's or a
+/// demonstration's.
+pub(super) fn derived_seed(tag: &str, seed: u64) -> u64 {
+    let mut h = blake3::Hasher::new();
+    h.update(tag.as_bytes());
+    h.update(b"\0");
+    h.update(&seed.to_le_bytes());
+    u64::from_le_bytes(h.finalize().as_bytes()[..8].try_into().expect("8 bytes"))
 }
 
 /// The checks of what closed-loop episodes run (`evaluate_policy`, `train_rl_sampler`): at

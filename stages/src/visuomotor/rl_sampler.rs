@@ -33,7 +33,7 @@ use visuomotor::sim::rng::{EpisodeKey, Purpose};
 use visuomotor::sim::runner::RunConfig;
 use visuomotor::sim::task::draw_scene;
 
-use super::evaluate_policy::{validate_episodes, ConditionName, Learned};
+use super::evaluate_policy::{derived_seed, validate_episodes, ConditionName, Learned};
 use super::pick_sim::{ObjectName, TaskName};
 use crate::artifacts::{CHECKPOINT, LOG};
 use crate::training::{
@@ -133,10 +133,7 @@ impl StageKind for TrainRlSampler {
                 seed: ctx.seed(),
             },
         };
-        let mut h = blake3::Hasher::new();
-        h.update(b"pipeline/train_rl_sampler/v1\0");
-        h.update(&ctx.seed().to_le_bytes());
-        let base = u64::from_le_bytes(h.finalize().as_bytes()[..8].try_into().expect("8 bytes"));
+        let base = derived_seed("pipeline/train_rl_sampler/v1", ctx.seed());
         let mut run = Run { state: &mut state, nets: &nets, params: p, base };
         let rows = train::driver::drive(&mut run, p.iterations, &EngineHost(ctx))?;
         let bytes = state.to_bytes().map_err(StageError::other)?;
