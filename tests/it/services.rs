@@ -98,7 +98,8 @@ impl Slurm {
 pub struct S3 {
     pub port: u16,
     child: std::sync::Mutex<Option<std::process::Child>>,
-    log: PathBuf,
+    /// The server's log, one line per request (read by `examples/bench_scale_peers.py` too).
+    pub log: PathBuf,
 }
 
 static S3_SHARED: OnceLock<S3> = OnceLock::new();
