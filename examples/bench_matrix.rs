@@ -6,8 +6,12 @@
 //!
 //! ```text
 //! cargo build --release --features test-stages --bin pipeline --example bench_matrix
-//! target/release/examples/bench_matrix [--peers BIN_DIR] [--repeats N]
+//! target/release/examples/bench_matrix [--peers BIN_DIR] [--repeats N] [--seed dvc | --skip dvc]
 //! ```
+//!
+//! DVC's first run of the 1,000 jobs takes over an hour: `--seed dvc` reaches its cached state
+//! with `dvc commit` instead (its first run is not timed), and `--skip dvc` (or `snakemake`)
+//! leaves that peer out.
 //!
 //! Prints one JSON object (milliseconds; median, min and max of the repeats).
 
@@ -75,15 +79,21 @@ fn main() {
     let noop = stats((0..repeats).map(|_| timed(&bin, p, &["run", "p.yaml", "-q"])).collect());
     let status = stats((0..repeats).map(|_| timed(&bin, p, &["status", "p.yaml"])).collect());
     let mut report = serde_json::json!({
+        "bench": "matrix",
         "binary": bin.display().to_string(),
         "instances": A * B,
         "ours": { "check": check, "dag": dag, "first_run_ms": first, "noop_run": noop, "status": status },
     });
     if let Some(bin_dir) = peer_dir {
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/bench_matrix_peers.py");
+        let passed = args
+            .windows(2)
+            .filter(|w| w[0] == "--skip" || w[0] == "--seed")
+            .flat_map(|w| [w[0].as_str(), w[1].as_str()]);
         let out = Command::new("python3")
             .arg(&script)
             .args([bin_dir.as_str(), &A.to_string(), &B.to_string(), &repeats.min(5).to_string()])
+            .args(passed)
             .output()
             .expect("run python3");
         assert!(out.status.success(), "peers failed: {}", String::from_utf8_lossy(&out.stderr));

@@ -3,11 +3,14 @@
 //!
 //! ```text
 //! cargo build --release --features test-stages --bin pipeline --example bench_noop
-//! target/release/examples/bench_noop [--peers BIN_DIR]
+//! target/release/examples/bench_noop [--peers BIN_DIR] [--skip PEER:PIPELINE]... [--seed dvc:fan567]
 //! ```
 //!
 //! With `--peers`, Snakemake and DVC (found in BIN_DIR, e.g. a venv's `bin`) run the same two
-//! shapes in the same run (`bench_noop_peers.py`), and each gets its ratio to ours.
+//! shapes in the same run (`bench_noop_peers.py`), and each gets its ratio to ours. DVC's first
+//! run of the fan-out takes 15 minutes: `--seed dvc:fan567` reaches its cached state with `dvc
+//! commit` instead (the no-op re-runs are timed, the first run is not), and `--skip
+//! dvc:fan567` leaves that pipeline out.
 //!
 //! Prints one JSON object: per pipeline, the first (computing) run and the median and minimum
 //! wall time of repeated no-op runs, in milliseconds.
@@ -56,15 +59,22 @@ fn bench(bin: &Path, name: &str, text: &str, repeats: usize) -> serde_json::Valu
     })
 }
 
-/// Runs `bench_noop_peers.py` (Snakemake and DVC on the same shapes) and adds, per peer and
-/// pipeline, its median no-op time over ours.
-fn peers(bin_dir: &str, ours: &[serde_json::Value]) -> serde_json::Value {
+/// Runs `bench_noop_peers.py` (Snakemake and DVC on the same shapes) with `passed` (its
+/// `--skip` and `--seed` options) and adds, per peer and pipeline, its median no-op time over
+/// ours.
+fn peers(bin_dir: &str, passed: &[&str], ours: &[serde_json::Value]) -> serde_json::Value {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/bench_noop_peers.py");
-    let out = Command::new("python3").arg(&script).arg(bin_dir).output().expect("run python3");
+    let out = Command::new("python3")
+        .arg(&script)
+        .arg(bin_dir)
+        .args(passed)
+        .output()
+        .expect("run python3");
     assert!(out.status.success(), "peers failed: {}", String::from_utf8_lossy(&out.stderr));
     let mut peers: serde_json::Value = serde_json::from_slice(&out.stdout).expect("peers json");
-    for (_, runs) in peers.as_object_mut().expect("object") {
-        for run in runs.as_array_mut().expect("array") {
+    // Beside each peer's runs the script reports `versions`, `skipped` and `seeded`.
+    for peer in ["snakemake", "dvc"] {
+        for run in peers[peer].as_array_mut().expect("runs array") {
             let ours = ours.iter().find(|o| o["pipeline"] == run["pipeline"]).expect("same name");
             let ratio = run["noop_median_ms"].as_f64().unwrap_or(f64::NAN)
                 / ours["noop_median_ms"].as_f64().unwrap_or(f64::NAN);
@@ -83,11 +93,20 @@ fn main() {
     );
     let args: Vec<String> = std::env::args().skip(1).collect();
     let peer_dir = args.iter().position(|a| a == "--peers").and_then(|i| args.get(i + 1));
+    let passed: Vec<&str> = args
+        .windows(2)
+        .filter(|w| w[0] == "--skip" || w[0] == "--seed")
+        .flat_map(|w| [w[0].as_str(), w[1].as_str()])
+        .collect();
     let results =
         vec![bench(&bin, "chain10", &chain(10), 20), bench(&bin, "fan567", &fan(567), 10)];
-    let mut report = serde_json::json!({ "binary": bin.display().to_string(), "results": results });
+    let mut report = serde_json::json!({
+        "bench": "noop",
+        "binary": bin.display().to_string(),
+        "results": results,
+    });
     if let Some(dir) = peer_dir {
-        report["peers"] = peers(dir, &results);
+        report["peers"] = peers(dir, &passed, &results);
     }
     println!("{}", serde_json::to_string_pretty(&report).expect("json"));
 }

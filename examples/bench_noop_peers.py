@@ -3,8 +3,10 @@ Snakemake and DVC, the same shapes as ours (each stage writes a small file from 
 by `bench_noop --peers BIN_DIR` (BIN_DIR holds `snakemake` and `dvc`, e.g. a venv's `bin`), or
 alone; prints one JSON object.
 
-    python3 examples/bench_noop_peers.py BIN_DIR [chain_repeats] [fan_repeats]
+    python3 examples/bench_noop_peers.py BIN_DIR [chain_repeats] [fan_repeats] [--skip PEER:PIPELINE]
+        [--seed dvc:PIPELINE]
 """
+import argparse
 import json
 import os
 import statistics
@@ -65,12 +67,21 @@ def dvc_chain(n):
     return "\n".join(lines) + "\n"
 
 
+FAN_LEAF = "cat root.txt > leaf{i}.txt && echo {i} >> leaf{i}.txt"
+
+
+def dvc_fan_commands(n):
+    """The commands of dvc_fan(n)'s stages in order, for `--seed dvc:fan567`."""
+    leaves = ["leaf%d.txt" % i for i in range(n - 2)]
+    return ["echo 1 > root.txt"] + [FAN_LEAF.format(i=i) for i in range(n - 2)] + ["cat %s > total.txt" % " ".join(leaves)]
+
+
 def dvc_fan(n):
     leaves = n - 2
     lines = ["stages:", "  root:", "    cmd: echo 1 > root.txt", "    outs: [root.txt]"]
     lines += ["  leaf:", "    foreach: [%s]" % ", ".join(str(i) for i in range(leaves)), "    do:"]
     lines += [
-        "      cmd: cat root.txt > leaf${item}.txt && echo ${item} >> leaf${item}.txt",
+        "      cmd: " + FAN_LEAF.format(i="${item}"),
         "      deps: [root.txt]",
         "      outs: [\"leaf${item}.txt\"]",
     ]
@@ -93,7 +104,18 @@ def bench_snakemake(bin_dir, text, stages, repeats):
         return stats(first, [timed(cmd, d) for _ in range(repeats)], stages)
 
 
-def bench_dvc(bin_dir, text, stages, repeats):
+def dvc_seed(dvc, d, commands):
+    """Reaches the state after a first `dvc repro` without DVC running the stages: the stages'
+    commands run through sh, in order, and `dvc commit -f` records their deps and outs in
+    dvc.lock and the cache. The no-op `dvc repro` that follows skips every stage."""
+    for cmd in commands:
+        subprocess.run(["sh", "-c", cmd], cwd=d, check=True)
+    subprocess.run([dvc, "commit", "-f", "-q"], cwd=d, check=True)
+    status = subprocess.run([dvc, "status", "--json"], cwd=d, check=True, capture_output=True, text=True)
+    assert json.loads(status.stdout) == {}, f"dvc commit left stages to run: {status.stdout[:200]}"
+
+
+def bench_dvc(bin_dir, text, stages, repeats, seed=None):
     with tempfile.TemporaryDirectory() as d:
         subprocess.run(["git", "init", "-q"], cwd=d, check=True)
         dvc = os.path.join(bin_dir, "dvc")
@@ -102,25 +124,48 @@ def bench_dvc(bin_dir, text, stages, repeats):
         with open(os.path.join(d, "dvc.yaml"), "w") as f:
             f.write(text)
         cmd = [dvc, "repro", "-q"]
+        if seed:
+            dvc_seed(dvc, d, seed)
+            result = stats(None, [timed(cmd, d) for _ in range(repeats)], stages)
+            return dict(result, seeded="dvc commit")
         first = timed(cmd, d)
         return stats(first, [timed(cmd, d) for _ in range(repeats)], stages)
 
 
+def version(bin_dir, tool):
+    out = subprocess.run([os.path.join(bin_dir, tool), "--version"], capture_output=True, text=True)
+    return out.stdout.strip().splitlines()[-1] if out.returncode == 0 and out.stdout.strip() else None
+
+
 def main():
-    bin_dir = sys.argv[1]
-    chain_repeats = int(sys.argv[2]) if len(sys.argv) > 2 else 5
-    fan_repeats = int(sys.argv[3]) if len(sys.argv) > 3 else 3
+    ap = argparse.ArgumentParser()
+    ap.add_argument("bin_dir")
+    ap.add_argument("chain_repeats", nargs="?", type=int, default=5)
+    ap.add_argument("fan_repeats", nargs="?", type=int, default=3)
+    ap.add_argument("--skip", action="append", default=[], metavar="PEER:PIPELINE",
+                    help="leave one out, e.g. dvc:fan567 (whose first run takes DVC 15 minutes)")
+    ap.add_argument("--seed", action="append", default=[], metavar="dvc:PIPELINE",
+                    help="reach DVC's cached state with `dvc commit` instead of a timed first run")
+    args = ap.parse_args()
     os.environ["DVC_NO_ANALYTICS"] = "1"
-    results = {
-        "snakemake": [
-            dict(pipeline="chain10", **bench_snakemake(bin_dir, snakefile_chain(10), 10, chain_repeats)),
-            dict(pipeline="fan567", **bench_snakemake(bin_dir, snakefile_fan(567), 567, fan_repeats)),
-        ],
-        "dvc": [
-            dict(pipeline="chain10", **bench_dvc(bin_dir, dvc_chain(10), 10, chain_repeats)),
-            dict(pipeline="fan567", **bench_dvc(bin_dir, dvc_fan(567), 567, fan_repeats)),
-        ],
+    shapes = {
+        "snakemake": (bench_snakemake, [("chain10", 10, snakefile_chain(10)), ("fan567", 567, snakefile_fan(567))]),
+        "dvc": (bench_dvc, [("chain10", 10, dvc_chain(10)), ("fan567", 567, dvc_fan(567))]),
     }
+    repeats = {"chain10": args.chain_repeats, "fan567": args.fan_repeats}
+    seeds = {"dvc:fan567": dvc_fan_commands(567)}
+    if set(args.seed) - set(seeds):
+        ap.error(f"--seed knows only {', '.join(seeds)}")
+    results = {"versions": {}, "skipped": args.skip, "seeded": args.seed}
+    for peer, (bench, texts) in shapes.items():
+        results["versions"][peer] = version(args.bin_dir, peer)
+        results[peer] = []
+        for name, stages, text in texts:
+            key = f"{peer}:{name}"
+            if key in args.skip:
+                continue
+            seed = {"seed": seeds[key]} if key in args.seed else {}
+            results[peer].append(dict(pipeline=name, **bench(args.bin_dir, text, stages, repeats[name], **seed)))
     print(json.dumps(results))
 
 

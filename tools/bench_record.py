@@ -4,13 +4,14 @@ the machine it ran on, so that every number of the README's Benchmarks tables ca
 a run (`tools/bench_tables.py` renders the tables from these files).
 
     python3 tools/bench_record.py [--opt3 | --release] [--features F] [--threads N] \\
-        [--note TEXT] EXAMPLE [ARGS...]
+        [--bin NAME] [--note TEXT] EXAMPLE [ARGS...]
 
     python3 tools/bench_record.py --opt3 --threads 2 bench_csg 10000
     python3 tools/bench_record.py --release --features openblas --threads 2 bench_iter 3
 
 The example is built as `cargo build --workspace --features test-stages[,F] --example EXAMPLE`
-(the tests' feature set, so the build reuses their optimized dependencies; `--opt3` sets
+(the tests' feature set, so the build reuses their optimized dependencies; `--bin pipeline`
+adds the binary that benches such as bench_noop run; `--opt3` sets
 `CARGO_PROFILE_DEV_OPT_LEVEL=3` for the workspace crates as well, `--release` builds the release
 profile), run from the repository root with `RAYON_NUM_THREADS=N` when `--threads` is given,
 and its standard output (one JSON object) is written, unchanged, as `output` of
@@ -58,6 +59,8 @@ def slug(text):
 def build(args):
     features = "test-stages" + "".join(f",{f}" for f in args.features)
     cmd = ["cargo", "build", "--workspace", "--features", features, "--example", args.example]
+    for name in args.bin:
+        cmd += ["--bin", name]
     cmd += ["--message-format", "json-render-diagnostics"]
     env = dict(os.environ)
     if args.release:
@@ -147,6 +150,7 @@ def main():
     prof.add_argument("--release", action="store_true", help="release profile")
     p.add_argument("--features", action="append", default=[], help="cargo feature beyond test-stages (repeatable)")
     p.add_argument("--threads", type=int, help="RAYON_NUM_THREADS for the run")
+    p.add_argument("--bin", action="append", default=[], help="binary the bench drives, built with it (repeatable)")
     p.add_argument("--note", help="what else was true of the run (another job on the cores, say)")
     p.add_argument("example")
     p.add_argument("args", nargs=argparse.REMAINDER)

@@ -115,7 +115,155 @@ def vaegan_rows(o):
     return rows
 
 
-ROWS = {"hash": hash_row, "csg_prior": csg_row, "handoff": handoff_rows, "ssim+psnr": ssim_row, "vaegan_step": vaegan_rows}
+def iter_row(o):
+    """stages/gan/examples/bench_iter.rs: one training iteration of the paper's model against PyTorch."""
+    us, th = o["candle"], o.get("torch")
+    peer = f"{th['impl']}: {g(th['mean_wall_s'])} s ({g(th['cpu_s_per_iteration'])} CPU-s)" if th else ""
+    ratio = (
+        f"{g(o['ratio_candle_over_torch'], 3)}× its time, {g(us['cpu_s_per_iteration'] / th['cpu_s_per_iteration'], 3)}× its CPU-s"
+        if th else ""
+    )
+    return (
+        f"one GAN training iteration, paper widths, batch 64, 32³, {us['threads']} threads (mean of {us['iterations']})",
+        f"{g(us['mean_wall_s'])} s ({g(us['cpu_s_per_iteration'])} CPU-s)", peer, ratio,
+    )
+
+
+def conv_layer(name):
+    """`conv3d_64_128_16` → `conv3d 64→128, 16³→8³` (a transposed layer doubles the size)."""
+    kind, cin, cout, size = name.split("_")
+    out = int(size) * 2 if kind == "convT" else int(size) // 2
+    return f"{'conv_transpose3d' if kind == 'convT' else 'conv3d'} {cin}→{cout}, {size}³→{out}³"
+
+
+def conv_rows(o):
+    """tools/bench_conv.py: conv3d forward + backward per layer against PyTorch, run by run."""
+    rows = []
+    for i, first in enumerate(o["runs"][0]):
+        runs = [r[i] for r in o["runs"]]
+
+        def s(side, k, runs=runs):
+            return ", ".join(g(r[side][k]) for r in runs)
+
+        rows.append((
+            f"{conv_layer(first['layer'])}, batch {first['batch']}, forward + backward, {o['threads']} threads ({len(runs)} runs alternating with `bench_conv_torch.py`, medians of {o['reps']})",
+            f"{s('ours', 'forward_backward_s')} s (forward {s('ours', 'forward_s')})",
+            f"{first['torch']['impl']}: {s('torch', 'forward_backward_s')} s (forward {s('torch', 'forward_s')})",
+            ", ".join(f"{g(r['ratio_ours_over_torch'], 3)}×" for r in runs) + " its time",
+        ))
+    return rows
+
+
+def ms(x):
+    """Milliseconds, shown as seconds from one second up."""
+    return f"{g(x / 1000)} s" if x >= 1000 else f"{g(x)} ms"
+
+
+PEER_NAMES = {"dvc": "DVC", "snakemake": "Snakemake"}
+
+
+def noop_rows(o):
+    """examples/bench_noop.rs: no-op re-runs and first runs of a chain and a fan-out, with peers."""
+    peers = o.get("peers", {})
+    shapes = {"chain10": "10-stage chain", "fan567": "567-stage fan-out"}
+    rows = []
+    for us in o["results"]:
+        found = [(n, peers["versions"].get(k), r) for k, n in PEER_NAMES.items() for r in peers.get(k, []) if r["pipeline"] == us["pipeline"]]
+        left = [PEER_NAMES[s.split(":")[0]] for s in peers.get("skipped", []) if s.split(":")[1] == us["pipeline"]]
+        skipped = "; " + ", ".join(left) + " left out (`--skip`)" if left else ""
+        for what, field, key in [("no-op re-run", "noop_median_ms", f"median of {us['repeats']}"), ("first run", "first_run_ms", "")]:
+            ours = f"{ms(us[field])}" + (f" ({key})" if key else "")
+            peer = ", ".join(
+                f"{n} {v}: " + (ms(r[field]) if r[field] is not None else f"not timed (reached with `{r['seeded']}`)")
+                for n, v, r in found
+            ) + skipped
+            ratio = ", ".join(f"{g(r[field] / us[field], 3)}× ({n})" for n, _, r in found if r[field] is not None)
+            rows.append((f"{what}, {shapes.get(us['pipeline'], us['pipeline'])}", ours, peer, ratio))
+    return rows
+
+
+def matrix_rows(o):
+    """examples/bench_matrix.rs: a 1,000-instance `matrix:` through check, dag and runs, with peers."""
+    us, p = o["ours"], o.get("peers", {})
+    v = p.get("versions", {})
+    peer, ratio = [], []
+    if "snakemake" in p:
+        sm = p["snakemake"]
+        peer.append(f"Snakemake {v['snakemake']}: `-n` {ms(sm['dry_run']['median_ms'])}, no-op run {ms(sm['noop_run']['median_ms'])}")
+        ratio.append(f"`-n` {g(sm['dry_run']['median_ms'] / us['check']['median_ms'], 3)}× our check, its no-op run {g(sm['noop_run']['median_ms'] / us['noop_run']['median_ms'], 3)}× ours")
+    if "dvc" in p:
+        d = p["dvc"]
+        peer.append(f"DVC {v['dvc']}: `repro` no-op {ms(d['repro_noop']['median_ms'])}, `dag` {ms(d['dag']['median_ms'])}")
+        ratio.append(f"DVC {g(d['repro_noop']['median_ms'] / us['noop_run']['median_ms'], 3)}× (no-op), {g(d['dag']['median_ms'] / us['dag']['median_ms'], 3)}× (dag)")
+    peer += [f"{PEER_NAMES.get(n, n)} left out (`--skip`)" for n in p.get("skipped", [])]
+    rows = [(
+        f"{o['instances']:,}-instance `matrix:` (`constant`): `check`, no-op re-run, `dag` (medians of {us['check']['repeats']})",
+        f"{ms(us['check']['median_ms'])}, {ms(us['noop_run']['median_ms'])}, {ms(us['dag']['median_ms'])}",
+        "; ".join(peer), "; ".join(ratio),
+    )]
+    timed = [(PEER_NAMES[k], p[k]["first_run_ms"], p[k].get("seeded")) for k in ("snakemake", "dvc") if k in p]
+    firsts = [f"{n} {ms(t)}" if t is not None else f"{n} not timed (reached with `{how}`)" for n, t, how in timed]
+    ratios = [f"{g(t / us['first_run_ms'], 3)}× ({n})" for n, t, _ in timed if t is not None]
+    rows.append((f"first run of the {o['instances']:,}-instance `matrix:`", f"{ms(us['first_run_ms'])}", ", ".join(firsts), ", ".join(ratios)))
+    return rows
+
+
+def grasp_rows(o):
+    """stages/grasp/examples/bench_grasp.rs: robust grasp quality, then the 6-D hull against Qhull."""
+    h = o["hull"]
+    return [
+        (
+            f"robust grasp quality, {o['params']}, {o['objects']} {o['object_kind']}",
+            f"{g(o['threads_1']['objects_per_second_per_core'])} objects/s/core (1 thread), {g(o['threads_2']['objects_per_second_per_core'])} (2)"
+            + (f"; per CPU-s {g(o['threads_1']['objects_per_cpu_second'])} (1), {g(o['threads_2']['objects_per_cpu_second'])} (2)" if "objects_per_cpu_second" in o["threads_1"] else ""),
+            "", "",
+        ),
+        (
+            f"6-D hull of a {h['points_per_set']}-point wrench set ({h['sets']} sets; same force-closure decisions: {'yes' if h['same_force_closure_decisions'] else 'NO'})",
+            f"{g(h['ours_microseconds'])} µs", f"Qhull (`qhull-enhanced`) {g(h['qhull_enhanced_microseconds'])} µs",
+            f"{g(h['speedup'], 2)}×",
+        ),
+    ]
+
+
+def push_sim_row(o):
+    """stages/video/examples/bench_push_sim.rs: push_sim frames against pybullet's TinyRenderer."""
+    us, p = o["ours"], o.get("peer") or {}
+    peer = (
+        f"pybullet {p.get('pybullet_version', p.get('pybullet'))} TinyRenderer, KUKA iiwa + {p['objects']} objects{' + table' if p.get('table') else ''} at {p['resolution']}×{p['resolution']}, "
+        f"same {p['substeps']} steps of {p['dt']} s: {g(p['frames_per_cpu_s'])} frames/CPU-s (render alone {g(p['render_frames_per_cpu_s'])})"
+        if p else ""
+    )
+    return (
+        f"`push_sim` frames ({o['sequences']} sequences of {o['length']} frames, {o['resolution']}×{o['resolution']} from {o['supersample']}× supersampling, {o['substeps']} physics steps a frame)",
+        f"{g(us['threads_1']['frames_per_cpu_s'])} frames/CPU-s on 1 thread; {g(us['threads_2']['frames_per_s'])} frames/s wall on 2",
+        peer, f"{g(o['ratio_per_core'], 3)}× per core" if p else "",
+    )
+
+
+def remesh_row(o):
+    """stages/geometry/examples/bench_remesh.rs: remesh + components in one process against scikit-image + trimesh."""
+    one, two = o["ours_1_thread_seconds"], o["ours_2_threads_seconds"]
+    v = o.get("peer_versions", {})
+    peer = (
+        f"scikit-image {v.get('skimage', '?')} + trimesh {v.get('trimesh', '?')}: {g(o['peer_cpu_seconds']['total'])} CPU-s"
+        if "peer_cpu_seconds" in o else ""
+    )
+    ratio = (
+        f"{g(o['speedup_1_thread_cpu'], 3)}× (1 thread, CPU-s), {g(o['speedup_2_threads_wall'], 3)}× (2 threads, our wall)"
+        if "peer_cpu_seconds" in o else ""
+    )
+    differ = o.get("volumes_with_different_v_f_or_components")
+    return (
+        f"remesh + components in one process, {o['volumes']} {o['data']} {o['resolution']}³ volumes (marching cubes, 3 smoothing passes, components; {differ} volumes differ in V, F or components)",
+        f"{g(one['cpu']['total'])} CPU-s on 1 thread, {g(two['wall']['total'])} s wall on 2", peer, ratio,
+    )
+
+
+ROWS = {"hash": hash_row, "csg_prior": csg_row, "handoff": handoff_rows, "ssim+psnr": ssim_row, "vaegan_step": vaegan_rows,
+        "full training iteration, paper model, batch 64, 32³": iter_row, "conv3d forward + backward": conv_rows,
+        "noop": noop_rows, "matrix": matrix_rows, "grasp": grasp_rows, "push_sim": push_sim_row,
+        "remesh": remesh_row}
 
 
 def rows_for(out):

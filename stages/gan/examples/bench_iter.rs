@@ -3,8 +3,10 @@
 //! the same thread count, side by side in one run. Prints one JSON object.
 //!
 //! ```text
-//! RAYON_NUM_THREADS=2 cargo run --release -p gan --example bench_iter -- [iterations] [--no-torch]
+//! RAYON_NUM_THREADS=2 cargo run --release -p gan --example bench_iter -- [iterations] [--no-torch] [--python PATH]
 //! ```
+//!
+//! `--python` names the interpreter that has torch (default `python3`).
 //!
 //! The allocator is mimalloc with purging disabled (`MIMALLOC_PURGE_DELAY=-1`, set by
 //! re-executing itself), as in the `pipeline` binary: candle allocates a fresh buffer per op,
@@ -42,6 +44,11 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let iterations: usize = args.iter().find_map(|a| a.parse().ok()).unwrap_or(3);
     let torch = !args.iter().any(|a| a == "--no-torch");
+    let python = args
+        .iter()
+        .position(|a| a == "--python")
+        .and_then(|i| args.get(i + 1))
+        .map_or("python3", String::as_str);
     let threads = candle_core::utils::get_num_threads();
     rayon::ThreadPoolBuilder::new().num_threads(threads).build_global().ok();
 
@@ -76,7 +83,7 @@ fn main() {
     let mut out = serde_json::json!({ "bench": "full training iteration, paper model, batch 64, 32³", "candle": ours });
     if torch {
         let script = concat!(env!("CARGO_MANIFEST_DIR"), "/examples/bench_iter_torch.py");
-        let res = Command::new("python3")
+        let res = Command::new(python)
             .arg(script)
             .arg(iterations.to_string())
             .arg(threads.to_string())

@@ -22,7 +22,7 @@ use rayon::prelude::*;
 
 const PYTHON: &str = r#"
 import json, sys, time, numpy as np
-import skimage.measure as skm, trimesh, trimesh.smoothing
+import skimage, skimage.measure as skm, trimesh, trimesh.smoothing
 path, count, n = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 vols = np.fromfile(path, dtype=np.uint8).reshape(count, n, n, n)  # [z, y, x]
 t_mc = t_smooth = t_cc = 0.0
@@ -39,7 +39,8 @@ for v in vols:
     t3 = time.process_time()
     t_mc += t1 - t0; t_smooth += t2 - t1; t_cc += t3 - t2
     rows.append([len(verts), len(faces), int(cc)])
-print(json.dumps(dict(marching_cubes=t_mc, smoothing=t_smooth, components=t_cc, rows=rows)))
+versions = dict(skimage=skimage.__version__, trimesh=trimesh.__version__)
+print(json.dumps(dict(marching_cubes=t_mc, smoothing=t_smooth, components=t_cc, rows=rows, versions=versions)))
 "#;
 
 /// CPU seconds of this process so far (user + system, from `/proc/self/stat`, 10 ms ticks),
@@ -190,6 +191,7 @@ fn main() {
             "components": f("components") / one.cpu[2],
         });
         report["volumes_with_different_v_f_or_components"] = differ.into();
+        report["peer_versions"] = p["versions"].clone();
     }
     println!("{report}");
 }

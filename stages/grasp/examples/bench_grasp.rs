@@ -28,9 +28,20 @@ fn meshes(count: u32) -> Vec<Mesh> {
         .collect()
 }
 
-fn run(threads: usize, meshes: &[Mesh], params: &GraspParams) -> (f64, Vec<ObjectQuality>) {
+/// CPU seconds of this process (user + system, `/proc/self/stat`, 10 ms ticks), NaN elsewhere:
+/// on a shared machine the wall time on 2 threads mostly measures waiting for a core.
+fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return f64::NAN };
+    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return f64::NAN };
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| fields.get(i).and_then(|f| f.parse::<f64>().ok()).unwrap_or(f64::NAN);
+    (tick(11) + tick(12)) / 100.0
+}
+
+/// Wall seconds, CPU seconds and the scores of every object on a pool of `threads`.
+fn run(threads: usize, meshes: &[Mesh], params: &GraspParams) -> (f64, f64, Vec<ObjectQuality>) {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-    let start = Instant::now();
+    let (start, cpu) = (Instant::now(), cpu_seconds());
     let out = pool.install(|| {
         meshes
             .par_iter()
@@ -38,7 +49,7 @@ fn run(threads: usize, meshes: &[Mesh], params: &GraspParams) -> (f64, Vec<Objec
             .map(|(i, m)| evaluate_object(m, params, 7, i as u32))
             .collect()
     });
-    (start.elapsed().as_secs_f64(), out)
+    (start.elapsed().as_secs_f64(), cpu_seconds() - cpu, out)
 }
 
 fn qhull_depth(points: &[[f64; 6]]) -> f64 {
@@ -54,8 +65,8 @@ fn main() {
     let t = Instant::now();
     let meshes = meshes(count);
     let prep = t.elapsed().as_secs_f64();
-    let (t1, q1) = run(1, &meshes, &params);
-    let (t2, q2) = run(2, &meshes, &params);
+    let (t1, c1, q1) = run(1, &meshes, &params);
+    let (t2, c2, q2) = run(2, &meshes, &params);
     assert_eq!(q1, q2, "scores depend on the thread count");
     let n = count as f64;
     let scored: Vec<f64> = q1.iter().filter(|q| q.reason.is_none()).map(|q| q.score).collect();
@@ -93,12 +104,13 @@ fn main() {
     println!(
         "{}",
         serde_json::json!({
+            "bench": "grasp",
             "objects": count,
             "object_kind": "csg_prior 32³ → remesh (marching cubes 0.5, Laplacian smoothing)",
             "params": "defaults: 10 grasps × 25 samples",
             "prepare_seconds": prep,
-            "threads_1": { "seconds": t1, "objects_per_second_per_core": n / t1 },
-            "threads_2": { "seconds": t2, "objects_per_second_per_core": n / t2 / 2.0 },
+            "threads_1": { "seconds": t1, "cpu_seconds": c1, "objects_per_second_per_core": n / t1, "objects_per_cpu_second": n / c1 },
+            "threads_2": { "seconds": t2, "cpu_seconds": c2, "objects_per_second_per_core": n / t2 / 2.0, "objects_per_cpu_second": n / c2 },
             "identical_across_thread_counts": true,
             "scored_objects": scored.len(),
             "mean_score": scored.iter().sum::<f64>() / scored.len().max(1) as f64,

@@ -7,6 +7,7 @@ Prints one JSON object: frames per second (wall and CPU) of the whole loop (phys
 rendering), and of the rendering alone. Same frame rate and physics step as push_sim (10 substeps of 0.01 s a frame).
 """
 import argparse
+import importlib.metadata
 import json
 import time
 
@@ -66,6 +67,7 @@ def main():
     print(json.dumps({
         "impl": "pybullet-tinyrenderer",
         "pybullet": p.getAPIVersion(),
+        "pybullet_version": importlib.metadata.version("pybullet"),
         "objects": len(objects),
         "links": n_joints,
         "resolution": res,
