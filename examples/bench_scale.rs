@@ -8,12 +8,13 @@
 //! ```text
 //! CARGO_PROFILE_DEV_OPT_LEVEL=3 cargo build --workspace --features test-stages --examples --bin pipeline
 //! target/debug/examples/bench_scale [--peers BIN_DIR] [--fan N] [--peer-fan N] [--repeats R]
-//!     [--big BYTES] [--only slurm|s3|noop]
+//!     [--big BYTES] [--only slurm|s3|noop] [--peer-arrays]
 //! ```
 //!
 //! With `--peers`, Snakemake with `snakemake-executor-plugin-slurm` and DVC with `dvc-s3` (found
 //! in BIN_DIR, e.g. a venv's `bin`) do the same on the same services (`bench_scale_peers.py`),
-//! and each gets its ratio to ours. The Slurm commands are called through logging wrappers
+//! and each gets its ratio to ours; `--peer-arrays` also runs Snakemake with job arrays
+//! (`--slurm-array-jobs=all`; with plugin 2.8.0 its array tasks fail, see the script). The Slurm commands are called through logging wrappers
 //! (first on `PATH`), so that the calls each tool makes (`sbatch`, `squeue`, …) are counted the
 //! same way for both; the jobs Slurm ran are counted in its job-completion log.
 //!
@@ -274,6 +275,7 @@ struct Args {
     repeats: usize,
     big: u64,
     only: Option<String>,
+    peer_arrays: bool,
 }
 
 fn args() -> Args {
@@ -288,6 +290,7 @@ fn args() -> Args {
         repeats: get("--repeats").map_or(3, |v| v.parse().expect("--repeats R")),
         big: get("--big").map_or(1 << 30, |v| v.parse().expect("--big BYTES")),
         only: get("--only"),
+        peer_arrays: args.iter().any(|a| a == "--peer-arrays"),
     }
 }
 
@@ -311,15 +314,18 @@ fn main() {
                 slurm["ours_at_peer_fan"] = slurm_fan(&b, a.peer_fan, a.repeats);
             }
             let at = if a.peer_fan != a.fan { "ours_at_peer_fan" } else { "ours" };
-            for (name, extra) in [("snakemake", None), ("snakemake_arrays", Some("--arrays"))] {
+            let modes = [("snakemake", None), ("snakemake_arrays", Some("--arrays"))];
+            for (name, extra) in modes.into_iter().take(if a.peer_arrays { 2 } else { 1 }) {
                 let mut peer = Value::Null;
                 let args: Vec<&str> =
                     ["slurm", dir.as_str(), &n].into_iter().chain(extra).collect();
                 let calls = b.counting_slurm(|| peer = peer_script(&b, &args));
                 peer["calls"] = json!(calls);
-                peer["wall_s_over_ours"] = json!(
-                    peer["wall_s"].as_f64().unwrap() / slurm[at]["wall_s_median"].as_f64().unwrap()
-                );
+                // A run that failed (`failed`: the end of its output) has no ratio.
+                if let Some(wall) = peer["wall_s"].as_f64() {
+                    let ours = slurm[at]["wall_s_median"].as_f64().unwrap();
+                    peer["wall_s_over_ours"] = json!(wall / ours);
+                }
                 slurm[name] = peer;
             }
         }

@@ -6,7 +6,9 @@ Slurm wrappers first on PATH, the AWS variables). Prints one JSON object.
 
 `slurm`: Snakemake 9 with `snakemake-executor-plugin-slurm` runs the N-job fan-out of
 bench_noop_peers.py (one root, N - 2 leaves, one total) on the Slurm, from submit to done:
-one job per instance by default, job arrays with `--arrays` (`--slurm-array-jobs=all`). The
+one job per instance by default, job arrays with `--arrays` (`--slurm-array-jobs=all`; with
+plugin 2.8.0 most array tasks end without their output, the job script reading
+"--slurm-jobstep-array-execs: not found", and the run fails: it is reported as `failed`). The
 plugin's status command is `squeue` (`sacct` needs accounting storage, which this Slurm lacks)
 and its first status check comes after 1 s instead of 40.
 
@@ -38,13 +40,17 @@ def children_cpu_s():
     return u.ru_utime + u.ru_stime
 
 
+class Failed(Exception):
+    pass
+
+
 def timed(cmd, cwd):
     """Wall and CPU seconds (the command and its children) of one command run to success."""
     cpu, start = children_cpu_s(), time.perf_counter()
     out = subprocess.run(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     wall = time.perf_counter() - start
     if out.returncode != 0:
-        sys.exit(f"{' '.join(cmd)} failed ({out.returncode}):\n{out.stdout[-4000:]}")
+        raise Failed(f"{' '.join(cmd)} failed ({out.returncode}) after {wall:.0f} s:\n{out.stdout[-2000:]}")
     return wall, children_cpu_s() - cpu
 
 
@@ -59,11 +65,12 @@ def slurm(bin_dir, n, arrays):
         ]
         if arrays:
             cmd += ["--slurm-array-jobs", "all"]
-        wall, cpu = timed(cmd + ["all"], d)
-        return {
-            "stages": n, "wall_s": wall, "controller_cpu_s": cpu, "arrays": arrays,
-            "version": version(bin_dir, "snakemake"),
-        }
+        out = {"stages": n, "arrays": arrays, "version": version(bin_dir, "snakemake")}
+        try:
+            wall, cpu = timed(cmd + ["all"], d)
+        except Failed as e:
+            return dict(out, failed=str(e))
+        return dict(out, wall_s=wall, controller_cpu_s=cpu)
 
 
 def moto(endpoint, method, path):
