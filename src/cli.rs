@@ -11,7 +11,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 #[command(
     name = "pipeline",
     version,
-    after_help = "Examples:\n  pipeline run pipelines/grasp.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800\n  pipeline status pipelines/grasp.yaml\n  pipeline dag pipelines/grasp.yaml --format mermaid\n  pipeline report pipelines/quick.yaml -o report.html"
+    after_help = "Examples:\n  pipeline run pipelines/grasp.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800\n  pipeline status pipelines/grasp.yaml\n  pipeline dag pipelines/grasp.yaml --format mermaid\n  pipeline report pipelines/quick.yaml -o report.html\n  pipeline run pipelines/quick-seeds.yaml --executor slurm --cache-dir /shared/cache\n  pipeline run pipelines/grasp.yaml --remote s3://lab-cache/pipeline\n\n`pipeline run --help` says what happens on a cluster and with a remote cache."
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -49,6 +49,7 @@ pub enum Command {
         after_help = "Examples:\n  pipeline run pipelines/quick.yaml\n  pipeline run pipelines/grasp.yaml --set pg.iterations=800 --jobs 4\n  pipeline run pipelines/grasp.yaml --only gan --json\n  pipeline run pipelines/quick-seeds.yaml --set gan.matrix.seed=[1,2,3,4,5]\n  pipeline run pipelines/quick-seeds.yaml --only 'pg@seed=2'\n  pipeline run pipelines/quick-seeds.yaml --executor slurm --cache-dir /shared/cache\n  pipeline run pipelines/grasp.yaml --remote s3://lab-cache/pipeline\n\nWith a remote cache (--remote): a result missing here and present there is downloaded, verified against its digest and used; a computed result goes up (objects first, create-only puts) before the run reports success; a lease object in the remote cache keeps two machines from computing one key at once; when everything is here, nothing is asked of the remote.\n\nOn a cluster (--executor slurm): stages whose inputs are ready are submitted with sbatch (a job array when several are ready together), this process follows them and prints the same progress and --json events; a failed job fails its stage with the job id and the end of its output; a job lost to a node failure or preemption is submitted once more; Ctrl-C cancels the run's jobs; a run started again after this process was killed reattaches to its jobs still queued or running."
     )]
     Run {
+        /// The pipeline file (YAML)
         file: PathBuf,
         #[command(flatten)]
         set: SetArgs,
@@ -106,6 +107,7 @@ pub enum Command {
         after_help = "Example:\n  pipeline status pipelines/grasp.yaml --set pg.iterations=800"
     )]
     Status {
+        /// The pipeline file (YAML)
         file: PathBuf,
         #[command(flatten)]
         set: SetArgs,
@@ -118,6 +120,7 @@ pub enum Command {
     /// Validate a pipeline without running it
     #[command(after_help = "Example:\n  pipeline check pipelines/grasp.yaml")]
     Check {
+        /// The pipeline file (YAML)
         file: PathBuf,
         #[command(flatten)]
         set: SetArgs,
@@ -127,6 +130,7 @@ pub enum Command {
         after_help = "Examples:\n  pipeline dag pipelines/grasp.yaml --format mermaid\n  pipeline dag pipelines/quick-seeds.yaml --format dot | dot -Tsvg > dag.svg"
     )]
     Dag {
+        /// The pipeline file (YAML)
         file: PathBuf,
         #[arg(long, value_enum, default_value_t = DagFormat::Text)]
         format: DagFormat,
@@ -137,6 +141,7 @@ pub enum Command {
         after_help = "Examples:\n  pipeline export pipelines/grasp.yaml quality_pg.scores -o scores.parquet\n  pipeline export pipelines/grasp.yaml mesh_pg.meshes --mesh-format obj -o meshes/\n  pipeline export pipelines/quick-seeds.yaml 'quality_pg@seed=3.scores' -o seed3.parquet\n  pipeline export pipelines/quick-seeds.yaml 'quality_pg.scores[*]' -o all.csv"
     )]
     Export {
+        /// The pipeline file (YAML)
         file: PathBuf,
         /// `stage.port`; one instance of a sweep: `stage@seed=3.port`; every instance in one
         /// table with the axis columns: `stage.port[*]`
@@ -159,6 +164,7 @@ pub enum Command {
         after_help = "Examples:\n  pipeline report pipelines/quick.yaml -o report.html\n  pipeline report pipelines/grasp.yaml --set pg.iterations=800 -o grasp-800.html"
     )]
     Report {
+        /// The pipeline file (YAML)
         file: PathBuf,
         #[arg(short = 'o', long = "output", value_name = "PATH")]
         output: PathBuf,
@@ -207,6 +213,7 @@ pub enum Command {
         after_help = "Examples:\n  pipeline gc --dry-run pipelines/grasp.yaml pipelines/components.yaml\n  pipeline gc pipelines/grasp.yaml --remote s3://lab-cache/pipeline\n\nWith --remote, the remote cache loses every entry that no given pipeline reaches, then every object that no remaining entry names and that is older than --grace (an upload whose entry is still to come)."
     )]
     Gc {
+        /// The pipeline files (YAML) whose stages keep their results
         #[arg(required = true)]
         files: Vec<PathBuf>,
         /// Report what would be deleted, delete nothing
@@ -224,6 +231,7 @@ pub enum Command {
         after_help = "Example:\n  pipeline push pipelines/grasp.yaml --remote s3://lab-cache/pipeline\n\nObjects go up before their entry, with create-only puts (an object another machine stored already is left as it is); large objects as multipart uploads, visible only once complete."
     )]
     Push {
+        /// The pipeline files (YAML) whose results go up
         #[arg(required = true)]
         files: Vec<PathBuf>,
         #[command(flatten)]
@@ -237,6 +245,7 @@ pub enum Command {
         after_help = "Example:\n  pipeline pull pipelines/grasp.yaml --remote s3://lab-cache/pipeline\n\nA remote object whose bytes do not match its digest is fetched again, then deleted from the remote cache; its stage is then stale here and the next run recomputes it."
     )]
     Pull {
+        /// The pipeline files (YAML) whose results come down
         #[arg(required = true)]
         files: Vec<PathBuf>,
         #[command(flatten)]

@@ -12,7 +12,7 @@
 use candle_core::{bail, Result};
 
 /// Sizes of one convolution with per-axis kernel, stride, padding and dilation (no groups).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub(crate) struct Geometry {
     /// Channels of the big side (the conv's input).
     pub cin: usize,

@@ -21,10 +21,11 @@
 //! Results do not depend on the number of rayon threads: every output element is computed by
 //! one sequential code path, and the weight gradient's sum over the batch uses fixed groups.
 //!
-//! On CUDA devices the op copies its arguments to the host, runs the CPU kernel and copies the
-//! result back (correct, not fast).
+//! On other devices (CUDA) the same maps are composed of candle tensor ops ([`tensor_ops`]: a
+//! gather by a precomputed index and a batched GEMM), so nothing leaves the device.
 
 mod conv2d;
+mod gather;
 mod geom;
 mod kernel;
 mod matmul;
@@ -145,11 +146,22 @@ pub fn conv3d(x: &Tensor, w: &Tensor, p: Conv3dParams) -> Result<Tensor> {
 /// per-axis stride `s`, padding `p` and dilation `e`, giving `(N, C_out, D', H', W')` with
 /// `D' = (D + 2·p − e·(kd − 1) − 1) / s + 1` along each axis (PyTorch's formula).
 pub fn conv3d_with(x: &Tensor, w: &Tensor, c: &Conv3dConfig) -> Result<Tensor> {
+    let g = conv_geometry(x, w, c)?;
+    if x.device().is_cpu() {
+        x.contiguous()?.apply_op2(&w.contiguous()?, ConvOp::fwd(g))
+    } else {
+        gather::fwd(x, w, &g)
+    }
+}
+
+/// The geometry of `conv3d_with(x, w, c)`, or an error naming what does not fit.
+fn conv_geometry(x: &Tensor, w: &Tensor, c: &Conv3dConfig) -> Result<Geometry> {
     let xd = dims5(x, "conv3d input")?;
     let wd = dims5(w, "conv3d weight")?;
     if wd[1] != xd[1] {
         bail!("conv3d: the input has {} channels but the weight {:?} expects {}", xd[1], wd, wd[1]);
     }
+    gather::check_dtypes(x, w, "conv3d")?;
     let k = [wd[2], wd[3], wd[4]];
     let mut small = [0; 3];
     for a in 0..3 {
@@ -166,7 +178,7 @@ pub fn conv3d_with(x: &Tensor, w: &Tensor, c: &Conv3dConfig) -> Result<Tensor> {
         dilation: c.dilation,
     };
     g.check()?;
-    x.contiguous()?.apply_op2(&w.contiguous()?, ConvOp::fwd(g))
+    Ok(g)
 }
 
 /// Transposed 3-D convolution of `x` `(N, C_in, D, H, W)` with a cubic `w`
@@ -185,6 +197,16 @@ pub fn conv_transpose3d(x: &Tensor, w: &Tensor, p: ConvTranspose3dParams) -> Res
 /// (PyTorch's formula): the adjoint in its input of [`conv3d_with`] with the same weight and
 /// configuration, onto the larger size that `q` picks.
 pub fn conv_transpose3d_with(x: &Tensor, w: &Tensor, c: &ConvTranspose3dConfig) -> Result<Tensor> {
+    let g = conv_transpose_geometry(x, w, c)?;
+    if x.device().is_cpu() {
+        x.contiguous()?.apply_op2(&w.contiguous()?, ConvOp::bwd_data(g))
+    } else {
+        gather::bwd_data(x, w, &g)
+    }
+}
+
+/// The geometry of `conv_transpose3d_with(x, w, c)`, or an error naming what does not fit.
+fn conv_transpose_geometry(x: &Tensor, w: &Tensor, c: &ConvTranspose3dConfig) -> Result<Geometry> {
     let xd = dims5(x, "conv_transpose3d input")?;
     let wd = dims5(w, "conv_transpose3d weight")?;
     if wd[0] != xd[1] {
@@ -195,6 +217,7 @@ pub fn conv_transpose3d_with(x: &Tensor, w: &Tensor, c: &ConvTranspose3dConfig) 
             wd[0]
         );
     }
+    gather::check_dtypes(x, w, "conv_transpose3d")?;
     let k = [wd[2], wd[3], wd[4]];
     let mut big = [0; 3];
     for a in 0..3 {
@@ -214,5 +237,29 @@ pub fn conv_transpose3d_with(x: &Tensor, w: &Tensor, c: &ConvTranspose3dConfig) 
         dilation: c.dilation,
     };
     g.check()?;
-    x.contiguous()?.apply_op2(&w.contiguous()?, ConvOp::bwd_data(g))
+    Ok(g)
+}
+
+/// The same two convolutions composed of candle tensor ops (a gather by a precomputed index
+/// and a batched GEMM), whatever the device: the path that [`conv3d_with`] and
+/// [`conv_transpose3d_with`] take on CUDA, where nothing leaves the device and candle's
+/// autograd differentiates it. On the CPU they give the custom kernels' results to rounding,
+/// which is how the tests check the device path on machines without a GPU; there the custom
+/// kernels are faster and use less memory (the columns of a whole batch are materialized).
+pub mod tensor_ops {
+    use super::*;
+
+    /// [`super::conv3d_with`] through tensor ops.
+    pub fn conv3d_with(x: &Tensor, w: &Tensor, c: &Conv3dConfig) -> Result<Tensor> {
+        gather::fwd(x, w, &conv_geometry(x, w, c)?)
+    }
+
+    /// [`super::conv_transpose3d_with`] through tensor ops.
+    pub fn conv_transpose3d_with(
+        x: &Tensor,
+        w: &Tensor,
+        c: &ConvTranspose3dConfig,
+    ) -> Result<Tensor> {
+        gather::bwd_data(x, w, &conv_transpose_geometry(x, w, c)?)
+    }
 }

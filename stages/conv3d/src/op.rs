@@ -8,11 +8,12 @@
 //! | `ConvBwdWeight`| big `x`, small `y`  | weight `w`    | `BwdData(y, dw)`, `ConvFwd(x, dw)`   |
 //!
 //! `conv3d` is `ConvFwd`; `conv_transpose3d` is `ConvBwdData` with the geometry turned around.
+//! They run on the CPU only: other devices take the tensor-op path of [`crate::gather`].
 
 use crate::geom::Geometry;
 use crate::kernel::{self, Elem};
-use candle_core::backend::{BackendDevice, BackendStorage};
-use candle_core::{bail, CpuStorage, CudaStorage, CustomOp2, Layout, Result, Shape, Tensor};
+use candle_core::backend::BackendStorage;
+use candle_core::{bail, CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 
 /// Which of the three maps an op computes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -126,22 +127,6 @@ impl CustomOp2 for ConvOp {
             ),
         };
         Ok((storage, Shape::from(dout)))
-    }
-
-    /// CUDA fallback: copy both arguments to the host, run the CPU kernel, copy the result back.
-    /// Correct but slow; a device kernel is future work.
-    fn cuda_fwd(
-        &self,
-        s1: &CudaStorage,
-        l1: &Layout,
-        s2: &CudaStorage,
-        l2: &Layout,
-    ) -> Result<(CudaStorage, Shape)> {
-        let c1 = s1.to_cpu_storage()?;
-        let c2 = s2.to_cpu_storage()?;
-        let (out, shape) = self.cpu_fwd(&c1, l1, &c2, l2)?;
-        let dev = s1.device();
-        Ok((dev.storage_from_cpu_storage_owned(out)?, shape))
     }
 
     fn bwd(

@@ -10,11 +10,11 @@ use conv3d::{
     ConvTranspose3dConfig, ConvTranspose3dParams,
 };
 
-fn config(ax: Axes) -> Conv3dConfig {
+pub fn config(ax: Axes) -> Conv3dConfig {
     Conv3dConfig { stride: ax.stride, padding: ax.padding, dilation: ax.dilation }
 }
 
-fn tconfig(ax: Axes, output_padding: [usize; 3]) -> ConvTranspose3dConfig {
+pub fn tconfig(ax: Axes, output_padding: [usize; 3]) -> ConvTranspose3dConfig {
     ConvTranspose3dConfig {
         stride: ax.stride,
         padding: ax.padding,
@@ -24,7 +24,7 @@ fn tconfig(ax: Axes, output_padding: [usize; 3]) -> ConvTranspose3dConfig {
 }
 
 /// (input dims, kernel, axes) cases covering the video models' shapes at small sizes.
-fn cases() -> Vec<([usize; 5], [usize; 3], Axes)> {
+pub fn cases() -> Vec<([usize; 5], [usize; 3], Axes)> {
     let ax = |stride, padding, dilation| Axes { stride, padding, dilation };
     vec![
         // 1×3×3 "same" over time.

@@ -8,5 +8,6 @@ mod forward;
 mod grad;
 mod matmul;
 mod naive;
+mod tensor_ops;
 mod torch_fixture;
 mod util;
