@@ -44,7 +44,10 @@ struct State<'p, 'r> {
     /// deadlock a local run: a worker that waits inside a stage (for its own parallel work) may
     /// pick up the other job and block on the lease its outer frame holds.
     running_keys: BTreeMap<usize, Digest>,
-    same_key: Vec<usize>,
+    /// Each held stage with the key it waits for: it goes back to `ready` when the job with
+    /// that key ends, not before (a 1,000-instance sweep whose instances share 40 keys re-keyed
+    /// every held instance at every job's end: quadratic).
+    same_key: Vec<(usize, Digest)>,
 }
 
 /// Runs every selected stage of `plan` through `executor`, then writes `outputs:`.
@@ -90,7 +93,7 @@ pub fn drive(
                     Some(job) => {
                         let key = job.key();
                         if state.running_keys.values().any(|k| *k == key) {
-                            state.same_key.push(i);
+                            state.same_key.push((i, key));
                             continue;
                         }
                         state.running_keys.insert(i, key);
@@ -149,9 +152,13 @@ impl State<'_, '_> {
             }
             Report::Text(text) => emit(&Event::Message { stage: self.name(stage), text }),
             Report::Finished { outcome, started, finished } => {
-                self.running_keys.remove(&stage);
-                for held in self.same_key.drain(..).rev() {
-                    self.ready.push_front(held);
+                if let Some(key) = self.running_keys.remove(&stage) {
+                    let (free, held): (Vec<_>, Vec<_>) =
+                        self.same_key.drain(..).partition(|(_, k)| *k == key);
+                    self.same_key = held;
+                    for (i, _) in free.into_iter().rev() {
+                        self.ready.push_front(i);
+                    }
                 }
                 self.finished(store, stage, outcome, started, finished, emit)?
             }
@@ -198,7 +205,7 @@ impl State<'_, '_> {
                         && matches!(self.slots[c], Slot::Waiting)
                         && deps_done
                         && !self.ready.contains(&c)
-                        && !self.same_key.contains(&c)
+                        && !self.same_key.iter().any(|(held, _)| *held == c)
                     {
                         self.ready.push_back(c);
                     }
