@@ -260,10 +260,49 @@ def remesh_row(o):
     )
 
 
+def scale_rows(o):
+    """examples/bench_scale.rs: a fan-out on Slurm, push/pull through S3, the no-op re-run with a remote."""
+    rows = []
+    if "slurm" in o:
+        s = o["slurm"]
+        calls = lambda c: f"{c['sbatch']} `sbatch`, {c['squeue']} `squeue`, {c['scontrol']} `scontrol`, {c['srun']} `srun`; {c['jobs_ended']} jobs"  # noqa: E731
+        us = s["ours"]
+        ours = f"{g(us['wall_s_median'])} s (median of {len(us['runs'])}), {calls(us['runs'][0]['calls'])}"
+        at = s.get("ours_at_peer_fan", us)
+        peer = "; ".join(
+            f"Snakemake {p['version']} + slurm plugin{' (job arrays)' if p['arrays'] else ''}: {g(p['wall_s'])} s, {calls(p['calls'])}"
+            for p in [s[k] for k in ("snakemake", "snakemake_arrays") if k in s])
+        ratio = "; ".join(
+            f"{g(p['wall_s_over_ours'], 3)}× wall, {g(p['calls']['sbatch'] / at['runs'][0]['calls']['sbatch'], 3)}× `sbatch`{' (arrays)' if p['arrays'] else ''}"
+            for p in [s[k] for k in ("snakemake", "snakemake_arrays") if k in s])
+        n = f"{us['stages']}-stage" + (f" ({at['stages']} against the peer)" if at is not us else "")
+        rows.append((f"{n} fan-out on a one-node Slurm, submit to done (calls to Slurm; jobs it ran)", ours, peer, ratio))
+    if "s3" in o:
+        s3, d = o["s3"], o["s3"].get("dvc")
+        sizes = {"small": f"{o['fan']} small artifacts", "big": f"one {g(s3['big_bytes'] / 2**30)} GiB artifact"}
+        for size, name in sizes.items():
+            for op in ("push", "pull"):
+                us = s3["ours"][size][op]
+                cell = lambda r: f"{g(r['wall_s_median'])} s, {g(r['cpu_s_median'])} CPU-s, {r['requests_median']:.0f} requests (median of {len(r['runs'])})"  # noqa: E731
+                peer = f"DVC {d['version']} + dvc-s3: {cell(d[size][op])}" if d else ""
+                x = d[size][op]["over_ours"] if d else {}
+                ratio = f"{g(x['wall_s_median'], 3)}× wall, {g(x['cpu_s_median'], 3)}× CPU-s" if d else ""
+                rows.append((f"`{op}` of {name} {'to' if op == 'push' else 'from'} moto's S3 server{' (into an empty cache)' if op == 'pull' else ' (into an empty bucket)'}", cell(us), peer, ratio))
+    if "noop" in o:
+        n = o["noop"]
+        rows.append((
+            f"no-op re-run, {n['stages']}-stage fan-out, everything local, with `--remote` (median of {n['repeats']})",
+            f"{g(n['with_remote_median_ms'])} ms with the remote ({n['with_remote_requests']} requests to it), {g(n['without_remote_median_ms'])} ms without",
+            "", "",
+        ))
+    return rows
+
+
 ROWS = {"hash": hash_row, "csg_prior": csg_row, "handoff": handoff_rows, "ssim+psnr": ssim_row, "vaegan_step": vaegan_rows,
         "full training iteration, paper model, batch 64, 32³": iter_row, "conv3d forward + backward": conv_rows,
         "noop": noop_rows, "matrix": matrix_rows, "grasp": grasp_rows, "push_sim": push_sim_row,
         "remesh": remesh_row}
+ROWS["scale"] = scale_rows
 
 
 def rows_for(out):
