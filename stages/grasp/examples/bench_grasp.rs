@@ -28,15 +28,9 @@ fn meshes(count: u32) -> Vec<Mesh> {
         .collect()
 }
 
-/// CPU seconds of this process (user + system, `/proc/self/stat`, 10 ms ticks), NaN elsewhere:
-/// on a shared machine the wall time on 2 threads mostly measures waiting for a core.
-fn cpu_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return f64::NAN };
-    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return f64::NAN };
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let tick = |i: usize| fields.get(i).and_then(|f| f.parse::<f64>().ok()).unwrap_or(f64::NAN);
-    (tick(11) + tick(12)) / 100.0
-}
+#[path = "../../../examples/common/cpu.rs"]
+mod cpu;
+use cpu::cpu_seconds;
 
 /// Wall seconds, CPU seconds and the scores of every object on a pool of `threads`.
 fn run(threads: usize, meshes: &[Mesh], params: &GraspParams) -> (f64, f64, Vec<ObjectQuality>) {

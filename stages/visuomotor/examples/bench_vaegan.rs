@@ -24,14 +24,9 @@ use visuomotor::model::vaegan::{Batch, Gan, VaeGan, VaeGanConfig};
 
 const WARMUP: usize = 2;
 
-/// User + system CPU seconds of this process, from /proc/self/stat.
-fn cpu_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return f64::NAN };
-    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return f64::NAN };
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let tick = |i: usize| fields.get(i).and_then(|f| f.parse::<f64>().ok()).unwrap_or(f64::NAN);
-    (tick(11) + tick(12)) / 100.0
-}
+#[path = "../../../examples/common/cpu.rs"]
+mod cpu;
+use cpu::cpu_seconds;
 
 /// Deterministic pseudo-random f32 values in [−1, 1) (splitmix-style hash of the index).
 fn values(n: usize, salt: u64) -> Vec<f32> {
