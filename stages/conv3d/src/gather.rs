@@ -1,6 +1,6 @@
 //! The convolutions as candle tensor ops (gather + GEMM), for devices where the CPU kernel of
 //! [`crate::op`] does not run: on CUDA every step (the gather, the GEMM through cuBLAS, the sum
-//! over taps) stays on the device, and candle's autograd differentiates it to any order.
+//! over taps) stays on the device, and candle's autograd differentiates it.
 //!
 //! With `T` taps, `P` big-side and `Q` small-side voxels per channel:
 //! - the convolution gathers the big side into columns `(N, C_in·T, Q)` through one index of

@@ -1,5 +1,7 @@
 //! The three candle custom ops (convolution, its data adjoint, its weight adjoint) whose
-//! backward passes are expressed through each other, so that autograd works to any order.
+//! backward passes are expressed through each other, so that autograd works to any order
+//! (candle detaches the gradients of a backward pass unless `CANDLE_GRAD_DO_NOT_DETACH` is set,
+//! so a second backward needs that variable).
 //!
 //! | op             | arguments           | result        | `bwd` of the arguments          |
 //! |----------------|---------------------|---------------|---------------------------------|
