@@ -14,21 +14,39 @@ pub trait Drawing {
     /// Width and height in pixels.
     fn size(&self) -> (u32, u32);
 
-    /// Draw onto `root` (already of [`Drawing::size`]).
-    fn draw<DB: DrawingBackend>(
+    /// Paint the figure onto `root` (of [`Drawing::size`], already white, the fonts registered).
+    fn paint<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>>;
 
-    /// The figure as PNG bytes (8-bit RGB).
-    fn png(&self) -> Result<Vec<u8>, StageError> {
+    /// Draw onto `root` (already of [`Drawing::size`]): the fonts registered, a white
+    /// background, then [`Drawing::paint`].
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+        crate::fonts::register();
+        root.fill(&WHITE)?;
+        self.paint(root)
+    }
+
+    /// The figure's 8-bit RGB pixels with its width and height; `format` names the file format
+    /// they are for in an error.
+    fn rgb(&self, format: &str) -> Result<(Vec<u8>, u32, u32), StageError> {
         let (w, h) = self.size();
         let mut rgb = vec![0u8; w as usize * h as usize * 3];
         {
             let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-            self.draw(&root).map_err(|e| drawing_failed("PNG", e))?;
-            root.present().map_err(|e| drawing_failed("PNG", e))?;
+            self.draw(&root).map_err(|e| drawing_failed(format, e))?;
+            root.present().map_err(|e| drawing_failed(format, e))?;
         }
+        Ok((rgb, w, h))
+    }
+
+    /// The figure as PNG bytes (8-bit RGB).
+    fn png(&self) -> Result<Vec<u8>, StageError> {
+        let (rgb, w, h) = self.rgb("PNG")?;
         encode_png(&rgb, w, h)
     }
 

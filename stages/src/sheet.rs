@@ -15,7 +15,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use crate::figure::{drawing_failed, fitted_size, Drawing};
+use crate::figure::{fitted_size, Drawing};
 
 pub const MARGIN: u32 = 8;
 pub const TITLE: u32 = 34;
@@ -162,12 +162,10 @@ impl Drawing for Sheet<'_> {
         (width, 2 * MARGIN + self.title_height() + blocks + gaps)
     }
 
-    fn draw<DB: DrawingBackend>(
+    fn paint<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-        crate::fonts::register();
-        root.fill(&WHITE)?;
         let (width, _) = self.size();
         if !self.title.is_empty() {
             let size = fitted_size(root, &self.title, 20.0, 9.0, f64::from(width - 2 * MARGIN));
@@ -196,12 +194,10 @@ impl Drawing for Notice {
         NOTICE_SIZE
     }
 
-    fn draw<DB: DrawingBackend>(
+    fn paint<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-        crate::fonts::register();
-        root.fill(&WHITE)?;
         let (w, h) = NOTICE_SIZE;
         let width = f64::from(w - 2 * MARGIN);
         let center = |size: f64| {
@@ -219,18 +215,6 @@ impl Drawing for Notice {
             center(size),
         ))
     }
-}
-
-/// The 8-bit RGB pixels of a drawing, with its width and height.
-pub fn rgb<D: Drawing>(drawing: &D) -> Result<(Vec<u8>, u32, u32), StageError> {
-    let (w, h) = drawing.size();
-    let mut rgb = vec![0u8; w as usize * h as usize * 3];
-    {
-        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
-        drawing.draw(&root).map_err(|e| drawing_failed("GIF", e))?;
-        root.present().map_err(|e| drawing_failed("GIF", e))?;
-    }
-    Ok((rgb, w, h))
 }
 
 /// Sheets of one size as the frames of a looping GIF, `delay` hundredths of a second each.
@@ -251,7 +235,7 @@ pub fn gif(sheets: &[Sheet], delay: u16) -> Result<Vec<u8>, StageError> {
         let mut encoder = gif::Encoder::new(&mut out, w16, h16, &[]).map_err(failed)?;
         encoder.set_repeat(gif::Repeat::Infinite).map_err(failed)?;
         for sheet in sheets {
-            let (pixels, fw, fh) = rgb(sheet)?;
+            let (pixels, fw, fh) = sheet.rgb("GIF")?;
             if (fw, fh) != (w, h) {
                 return Err(StageError::failed(
                     "GIF frames of different sizes: this is a bug in pipeline",

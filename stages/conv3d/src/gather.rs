@@ -15,7 +15,7 @@
 //! device and kept.
 
 use crate::geom::Geometry;
-use candle_core::{DType, DeviceLocation, Result, Tensor};
+use candle_core::{DeviceLocation, Result, Tensor};
 use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
 
@@ -141,14 +141,4 @@ pub(crate) fn bwd_data(y: &Tensor, w: &Tensor, g: &Geometry) -> Result<Tensor> {
     let spread = cols.index_select(&index(g, Index::Adjoint, &cols)?, 2)?;
     let [d, h, wd] = g.big;
     spread.reshape((n, g.cin, g.taps(), g.big_len()))?.sum(2)?.reshape((n, g.cin, d, h, wd))
-}
-
-/// Refuses dtypes the device path does not take (the CPU kernel's f32 and f64 only).
-pub(crate) fn check_dtypes(x: &Tensor, w: &Tensor, what: &str) -> Result<()> {
-    match (x.dtype(), w.dtype()) {
-        (DType::F32, DType::F32) | (DType::F64, DType::F64) => Ok(()),
-        (a, b) => candle_core::bail!(
-            "{what}: unsupported dtypes {a:?} and {b:?} (f32 or f64, both the same)"
-        ),
-    }
 }

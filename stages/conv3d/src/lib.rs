@@ -34,7 +34,7 @@ mod op;
 pub use conv2d::{conv2d, conv_transpose2d, Conv2dConfig, ConvTranspose2dConfig};
 pub use matmul::matmul;
 
-use candle_core::{bail, Result, Tensor};
+use candle_core::{bail, DType, Result, Tensor};
 use geom::{conv_out_len, conv_transpose_out_len, Geometry};
 use op::ConvOp;
 
@@ -125,6 +125,15 @@ fn dims5(t: &Tensor, what: &str) -> Result<[usize; 5]> {
     }
 }
 
+/// Refuses dtypes other than f32 and f64, both the same (what the CPU kernels and the device
+/// path take).
+fn check_dtypes(x: &Tensor, w: &Tensor, what: &str) -> Result<()> {
+    match (x.dtype(), w.dtype()) {
+        (DType::F32, DType::F32) | (DType::F64, DType::F64) => Ok(()),
+        (a, b) => bail!("{what}: unsupported dtypes {a:?} and {b:?} (f32 or f64, both the same)"),
+    }
+}
+
 /// Refuses a weight `(a, b, kd, kh, kw)` whose kernel is not cubic.
 fn require_cubic(w: &Tensor, what: &str) -> Result<()> {
     let wd = dims5(w, what)?;
@@ -161,7 +170,7 @@ fn conv_geometry(x: &Tensor, w: &Tensor, c: &Conv3dConfig) -> Result<Geometry> {
     if wd[1] != xd[1] {
         bail!("conv3d: the input has {} channels but the weight {:?} expects {}", xd[1], wd, wd[1]);
     }
-    gather::check_dtypes(x, w, "conv3d")?;
+    check_dtypes(x, w, "conv3d")?;
     let k = [wd[2], wd[3], wd[4]];
     let mut small = [0; 3];
     for a in 0..3 {
@@ -217,7 +226,7 @@ fn conv_transpose_geometry(x: &Tensor, w: &Tensor, c: &ConvTranspose3dConfig) ->
             wd[0]
         );
     }
-    gather::check_dtypes(x, w, "conv_transpose3d")?;
+    check_dtypes(x, w, "conv_transpose3d")?;
     let k = [wd[2], wd[3], wd[4]];
     let mut big = [0; 3];
     for a in 0..3 {

@@ -109,12 +109,10 @@ impl Drawing for Forest {
         (self.width, TOP + BOTTOM + ROW * self.lines.len().max(1) as u32)
     }
 
-    fn draw<DB: DrawingBackend>(
+    fn paint<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-        crate::fonts::register();
-        root.fill(&WHITE)?;
         let rows = self.lines.len().max(1) as f64;
         let (lo, hi) = self.x_range();
         let label_area = (self.width as f64 * 0.34) as i32;

@@ -79,17 +79,15 @@ impl Drawing for Figure {
         (self.width, self.height)
     }
 
-    fn draw<DB: DrawingBackend>(
+    fn paint<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-        crate::fonts::register();
         // Sizes are for a 600-pixel-high figure and scale with the height.
         let scale = f64::from(self.height) / 600.0;
         let px = |v: f64| (v * scale).round().max(1.0);
         let font = |size: f64| ("sans-serif", px(size));
 
-        root.fill(&WHITE)?;
         let (lo, hi) = (self.bins.lo, self.bins.hi);
         let top = self.layers.iter().flat_map(|l| l.heights.iter().copied()).fold(0.0, f64::max);
         // Headroom above the tallest bar for the legend.

@@ -248,15 +248,13 @@ impl Drawing for Figure {
         (self.width, self.header_height() + self.panel_height * self.panels.len() as u32)
     }
 
-    fn draw<DB: DrawingBackend>(
+    fn paint<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-        crate::fonts::register();
         let scale = self.scale();
         let px = |v: f64| (v * scale).round().max(1.0);
         let font = |size: f64| ("sans-serif", px(size));
-        root.fill(&WHITE)?;
         let (header, body) = root.split_vertically(self.header_height());
         self.draw_header(&header, scale)?;
         let areas = body.split_evenly((self.panels.len(), 1));

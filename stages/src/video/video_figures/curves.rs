@@ -178,12 +178,10 @@ impl Drawing for Curves {
         (WIDTH, self.header_height() + PANEL_HEIGHT * rows)
     }
 
-    fn draw<DB: DrawingBackend>(
+    fn paint<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-        crate::fonts::register();
-        root.fill(&WHITE)?;
         let (header, body) = root.split_vertically(self.header_height());
         self.draw_header(&header)?;
         let areas = body.split_evenly((self.panels.len().div_ceil(2), 2));

@@ -231,12 +231,10 @@ impl Drawing for Figure {
         (self.width, self.header_height() + self.panel_height * panels)
     }
 
-    fn draw<DB: DrawingBackend>(
+    fn paint<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
     ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-        crate::fonts::register();
-        root.fill(&WHITE)?;
         let (header, body) = root.split_vertically(self.header_height());
         self.draw_header(&header)?;
         let areas = body.split_evenly((self.panels.len().max(1), 1));
