@@ -9,8 +9,10 @@
 //! `C1 = 0.01²`, `C2 = 0.03²`, averaged over the pixels at least 5 from every border (the
 //! window then lies inside the image, so the filter's border mode plays no part), then over the
 //! channels. Only those interior pixels are filtered: a horizontal pass over every row for the
-//! interior columns and a vertical pass for the interior rows, in f64, with loops the compiler
-//! vectorizes.
+//! interior columns and a vertical pass for the interior rows, in f64, streamed row by row
+//! through a ring of the last 11 horizontal passes (all of it stays in the L1 cache), the
+//! window's symmetric taps paired, with loops the compiler vectorizes (AVX2 + FMA where the CPU
+//! has them, with the same bits as without).
 //!
 //! A [−1, 1] convention would give a PSNR 6.02 dB lower (the data range doubles); these are on
 //! [0, 1].
@@ -58,17 +60,18 @@ fn weights() -> [f64; WINDOW] {
 #[derive(Clone, Debug)]
 pub struct Ssim {
     w: [f64; WINDOW],
-    /// The five maps x, y, x², y², xy of one channel (planar, `h·w` each).
+    /// One image row of the five maps x, y, x², y², xy (`5 × w`).
     maps: Vec<f64>,
-    /// Their horizontal passes (`h × (w − 2r)` each).
-    hpass: Vec<f64>,
-    /// One row of the vertical pass per map.
+    /// The horizontal passes of the last [`WINDOW`] rows, a ring indexed by `row % WINDOW`;
+    /// each slot holds the five maps' interior columns (`5 × (w − 2r)`).
+    ring: Vec<f64>,
+    /// The vertical pass of the five maps for one interior row, then its SSIM map.
     row: Vec<f64>,
 }
 
 impl Default for Ssim {
     fn default() -> Self {
-        Self { w: weights(), maps: Vec::new(), hpass: Vec::new(), row: Vec::new() }
+        Self { w: weights(), maps: Vec::new(), ring: Vec::new(), row: Vec::new() }
     }
 }
 
@@ -79,6 +82,17 @@ pub enum MetricError {
     Size(usize, usize, usize, usize, usize),
     #[error("an image of {0}×{1} is smaller than the {WINDOW}×{WINDOW} SSIM window")]
     TooSmall(usize, usize),
+}
+
+/// One channel's pixels and geometry.
+#[derive(Clone, Copy)]
+struct Channel<'a> {
+    a: &'a [u8],
+    b: &'a [u8],
+    h: usize,
+    w: usize,
+    channels: usize,
+    c: usize,
 }
 
 impl Ssim {
@@ -99,57 +113,76 @@ impl Ssim {
         }
         let mut total = 0.0;
         for c in 0..channels {
-            total += self.channel(a, b, h, w, channels, c);
+            total += self.channel(Channel { a, b, h, w, channels, c });
         }
         Ok(total / channels as f64)
     }
 
-    /// Mean SSIM of channel `c`.
-    fn channel(&mut self, a: &[u8], b: &[u8], h: usize, w: usize, nc: usize, c: usize) -> f64 {
-        let n = h * w;
-        let (ow, oh) = (w - 2 * RADIUS, h - 2 * RADIUS);
-        self.maps.resize(5 * n, 0.0);
-        let (mx, rest) = self.maps.split_at_mut(n);
-        let (my, rest) = rest.split_at_mut(n);
-        let (mxx, rest) = rest.split_at_mut(n);
-        let (myy, mxy) = rest.split_at_mut(n);
-        for i in 0..n {
-            let x = a[i * nc + c] as f64 / 255.0;
-            let y = b[i * nc + c] as f64 / 255.0;
-            mx[i] = x;
-            my[i] = y;
-            mxx[i] = x * x;
-            myy[i] = y * y;
-            mxy[i] = x * y;
+    /// Mean SSIM of one channel, with AVX2 + FMA where the CPU has them. Both builds of the
+    /// same code give the same bits: every multiply-add is an explicit `mul_add` (one rounding,
+    /// whether the CPU fuses it or the library computes it), and nothing else is reordered.
+    fn channel(&mut self, ch: Channel) -> f64 {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has the features `channel_fma` is compiled for (detected above).
+            return unsafe { self.channel_fma(ch) };
         }
-        // Horizontal pass: every row, interior columns.
-        self.hpass.clear();
-        self.hpass.resize(5 * h * ow, 0.0);
+        self.channel_body(ch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn channel_fma(&mut self, ch: Channel) -> f64 {
+        self.channel_body(ch)
+    }
+
+    /// The filter streams over the rows: each row's five maps are built and filtered
+    /// horizontally into the ring; once [`WINDOW`] rows are in, the vertical pass gives one
+    /// interior row of local statistics and its SSIM values, summed in row-major order.
+    #[inline(always)]
+    fn channel_body(&mut self, ch: Channel) -> f64 {
+        let Channel { a, b, h, w, channels: nc, c } = ch;
+        let ow = w - 2 * RADIUS;
         let wt = self.w;
-        for (m, hp) in self.maps.chunks_exact(n).zip(self.hpass.chunks_exact_mut(h * ow)) {
-            for (src, dst) in m.chunks_exact(w).zip(hp.chunks_exact_mut(ow)) {
-                for (k, &wk) in wt.iter().enumerate() {
-                    for (d, &s) in dst.iter_mut().zip(&src[k..k + ow]) {
-                        *d += wk * s;
-                    }
-                }
-            }
-        }
-        // Vertical pass, one interior row at a time, then the SSIM map of that row.
-        self.row.clear();
-        self.row.resize(5 * ow, 0.0);
+        self.maps.resize(5 * w, 0.0);
+        self.ring.resize(WINDOW * 5 * ow, 0.0);
+        self.row.resize(6 * ow, 0.0);
         let mut sum = 0.0;
-        for i in 0..oh {
-            self.row.iter_mut().for_each(|v| *v = 0.0);
-            for (hp, out) in self.hpass.chunks_exact(h * ow).zip(self.row.chunks_exact_mut(ow)) {
-                for (k, &wk) in wt.iter().enumerate() {
-                    let src = &hp[(i + k) * ow..(i + k + 1) * ow];
-                    for (d, &s) in out.iter_mut().zip(src) {
-                        *d += wk * s;
-                    }
-                }
+        for r in 0..h {
+            let (mx, rest) = self.maps.split_at_mut(w);
+            let (my, rest) = rest.split_at_mut(w);
+            let (mxx, rest) = rest.split_at_mut(w);
+            let (myy, mxy) = rest.split_at_mut(w);
+            let (ra, rb) = (&a[r * w * nc..(r + 1) * w * nc], &b[r * w * nc..(r + 1) * w * nc]);
+            for q in 0..w {
+                let x = ra[q * nc + c] as f64 / 255.0;
+                let y = rb[q * nc + c] as f64 / 255.0;
+                mx[q] = x;
+                my[q] = y;
+                mxx[q] = x * x;
+                myy[q] = y * y;
+                mxy[q] = x * y;
             }
-            let (ux, rest) = self.row.split_at(ow);
+            let slot = &mut self.ring[(r % WINDOW) * 5 * ow..(r % WINDOW + 1) * 5 * ow];
+            for (src, dst) in self.maps.chunks_exact(w).zip(slot.chunks_exact_mut(ow)) {
+                horizontal(&wt, src, dst);
+            }
+            if r + 1 < WINDOW {
+                continue;
+            }
+            // Interior row r − 2r: the ring's slots in window order.
+            let top = r + 1 - WINDOW;
+            let (stats, map) = self.row.split_at_mut(5 * ow);
+            for m in 0..5 {
+                let out = &mut stats[m * ow..(m + 1) * ow];
+                let tap = |k: usize| {
+                    let s = ((top + k) % WINDOW) * 5 * ow + m * ow;
+                    &self.ring[s..s + ow]
+                };
+                vertical(&wt, &tap, out);
+            }
+            let (ux, rest) = stats.split_at(ow);
             let (uy, rest) = rest.split_at(ow);
             let (uxx, rest) = rest.split_at(ow);
             let (uyy, uxy) = rest.split_at(ow);
@@ -161,10 +194,42 @@ impl Ssim {
                 let a2 = 2.0 * vxy + C2;
                 let b1 = ux[j] * ux[j] + uy[j] * uy[j] + C1;
                 let b2 = vx + vy + C2;
-                sum += (a1 * a2) / (b1 * b2);
+                map[j] = (a1 * a2) / (b1 * b2);
+            }
+            for &v in map.iter() {
+                sum += v;
             }
         }
-        sum / (oh * ow) as f64
+        sum / ((h - 2 * RADIUS) * ow) as f64
+    }
+}
+
+/// `dst[j] = Σ_k w[k]·src[j + k]` over the window, the symmetric taps paired
+/// (`w[k]·(s[j+k] + s[j+2r−k])`), accumulated in registers across the taps.
+#[inline(always)]
+fn horizontal(wt: &[f64; WINDOW], src: &[f64], dst: &mut [f64]) {
+    for (j, d) in dst.iter_mut().enumerate() {
+        let s = &src[j..j + WINDOW];
+        let mut acc = wt[RADIUS] * s[RADIUS];
+        for k in 0..RADIUS {
+            acc = wt[k].mul_add(s[k] + s[WINDOW - 1 - k], acc);
+        }
+        *d = acc;
+    }
+}
+
+/// `out[j] = Σ_k w[k]·tap(k)[j]`, the symmetric taps paired as in [`horizontal`].
+#[inline(always)]
+fn vertical<'a>(wt: &[f64; WINDOW], tap: &impl Fn(usize) -> &'a [f64], out: &mut [f64]) {
+    let mid = tap(RADIUS);
+    for (o, &m) in out.iter_mut().zip(mid) {
+        *o = wt[RADIUS] * m;
+    }
+    for k in 0..RADIUS {
+        let (lo, hi) = (tap(k), tap(WINDOW - 1 - k));
+        for ((o, &l), &u) in out.iter_mut().zip(lo).zip(hi) {
+            *o = wt[k].mul_add(l + u, *o);
+        }
     }
 }
 
@@ -206,5 +271,74 @@ mod tests {
         let a = vec![0u8; 10 * 10];
         assert_eq!(ssim(&a, &a, 10, 10, 1), Err(MetricError::TooSmall(10, 10)));
         assert!(ssim(&a, &a[1..], 10, 10, 1).is_err());
+    }
+
+    fn noise(n: usize, seed: u64) -> Vec<u8> {
+        let mut x = seed;
+        (0..n)
+            .map(|_| {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (x >> 56) as u8
+            })
+            .collect()
+    }
+
+    /// SSIM by the definition: the full 11×11 window at every interior pixel.
+    fn naive(a: &[u8], b: &[u8], h: usize, w: usize, nc: usize) -> f64 {
+        let wt = weights();
+        let mut total = 0.0;
+        for c in 0..nc {
+            let mut sum = 0.0;
+            for i in RADIUS..h - RADIUS {
+                for j in RADIUS..w - RADIUS {
+                    let mut m = [0.0; 5];
+                    for (di, wi) in wt.iter().enumerate() {
+                        for (dj, wj) in wt.iter().enumerate() {
+                            let p = ((i + di - RADIUS) * w + j + dj - RADIUS) * nc + c;
+                            let (x, y) = (a[p] as f64 / 255.0, b[p] as f64 / 255.0);
+                            for (mk, v) in m.iter_mut().zip([x, y, x * x, y * y, x * y]) {
+                                *mk += wi * wj * v;
+                            }
+                        }
+                    }
+                    let [ux, uy, uxx, uyy, uxy] = m;
+                    let num = (2.0 * ux * uy + C1) * (2.0 * (uxy - ux * uy) + C2);
+                    let den = (ux * ux + uy * uy + C1) * (uxx - ux * ux + uyy - uy * uy + C2);
+                    sum += num / den;
+                }
+            }
+            total += sum / ((h - 2 * RADIUS) * (w - 2 * RADIUS)) as f64;
+        }
+        total / nc as f64
+    }
+
+    #[test]
+    fn streamed_filter_matches_the_full_window_on_odd_shapes() {
+        for (h, w, nc, seed) in [(11, 11, 1, 1), (23, 17, 2, 2), (12, 40, 3, 3), (64, 64, 3, 4)] {
+            let a = noise(h * w * nc, seed);
+            // b: a blurred toward a constant, so that the pair is correlated.
+            let b: Vec<u8> =
+                a.iter().zip(noise(a.len(), seed + 9)).map(|(&x, n)| x / 2 + n / 4).collect();
+            let (got, want) = (ssim(&a, &b, h, w, nc).unwrap(), naive(&a, &b, h, w, nc));
+            assert!((got - want).abs() < 1e-12, "{h}×{w}×{nc}: {got} vs {want}");
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_build_gives_the_portable_bits() {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            return;
+        }
+        let (a, b) = (noise(64 * 64 * 3, 5), noise(64 * 64 * 3, 6));
+        let mut s = Ssim::default();
+        for c in 0..3 {
+            let ch = Channel { a: &a, b: &b, h: 64, w: 64, channels: 3, c };
+            // SAFETY: the features were detected above.
+            let fast = unsafe { s.channel_fma(ch) };
+            assert_eq!(fast.to_bits(), s.channel_body(ch).to_bits(), "channel {c}");
+        }
     }
 }
