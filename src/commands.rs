@@ -733,11 +733,19 @@ fn push(registry: &Registry, files: &[PathBuf], set: &[String], args: &CacheArgs
     let mut pushed = 0;
     let mut there = 0;
     let mut seen = BTreeSet::new();
-    for (key, _) in reached(registry, files, set, &cache)? {
+    let keys = reached(registry, files, set, &cache)?;
+    // One listing of the bucket's entries instead of a HEAD per key; an entry that another
+    // machine stores meanwhile is harmless (every put is create-only).
+    let stored: BTreeSet<Digest> = if keys.is_empty() {
+        BTreeSet::new()
+    } else {
+        remote.entry_keys().context("cannot push")?.into_iter().collect()
+    };
+    for (key, _) in keys {
         if !seen.insert(key) {
             continue;
         }
-        if remote.has_entry(&key)? {
+        if stored.contains(&key) {
             there += 1;
             continue;
         }

@@ -346,16 +346,6 @@ impl Remote {
         }
     }
 
-    /// Whether the bucket holds an entry under `key` (one HEAD).
-    pub fn has_entry(&self, key: &Digest) -> Result<bool, CacheError> {
-        self.count();
-        match self.block(self.store.head(&self.path("entries", key))) {
-            Ok(_) => Ok(true),
-            Err(object_store::Error::NotFound { .. }) => Ok(false),
-            Err(e) => Err(remote_error(&self.url, format!("cannot look for entry {key}"), e)),
-        }
-    }
-
     /// Stores `entry` under `key` (create-only); its objects must be in the bucket already.
     pub fn put_entry(&self, key: &Digest, entry: &Entry) -> Result<(), CacheError> {
         let bytes = serde_json::to_vec_pretty(entry)

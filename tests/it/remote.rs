@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::services::{s3, slurm, S3};
+use crate::services::{free_ports, s3, slurm, Service, S3};
 use crate::support::{command, fan_pipeline, Project, Run, FAN_FILES};
 
 /// The fan-out of three `add`s (see `support::fan_pipeline`).
@@ -269,7 +269,7 @@ outputs:
 #[test]
 fn the_s3_server_killed_during_an_upload_and_restarted() {
     // A server of its own: this test kills it.
-    let server = S3::start(31_000 + (std::process::id() % 2_000) as u16 * 2);
+    let server = S3::start(free_ports(Service::RestartedS3));
     let url = server.bucket("killed");
     let text = "\
 name: big

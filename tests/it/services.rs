@@ -14,6 +14,36 @@ pub struct Slurm {
 
 static SLURM: OnceLock<Slurm> = OnceLock::new();
 
+/// The services' places in a test binary's block of ports (see [`free_ports`]).
+#[derive(Clone, Copy)]
+pub enum Service {
+    /// slurmctld and slurmd.
+    Slurm = 0,
+    /// The shared S3 server.
+    S3 = 2,
+    /// The S3 server that a test kills and restarts.
+    RestartedS3 = 3,
+}
+
+/// The first port of `service`, in a block of four that this test binary picks from its pid:
+/// below the kernel's ephemeral range (32768 and up, where outgoing connections take their
+/// ports, so a daemon could otherwise find its port taken), and moved on to the next block
+/// while one of the service's ports is in use (another test binary, or anything else).
+pub fn free_ports(service: Service) -> u16 {
+    let (offset, count) = match service {
+        Service::Slurm => (0, 2),
+        s => (s as u16, 1),
+    };
+    let mut block = (std::process::id() % 3_000) as u16;
+    loop {
+        let first = 20_000 + block * 4 + offset;
+        if (first..first + count).all(|p| std::net::TcpListener::bind(("127.0.0.1", p)).is_ok()) {
+            return first;
+        }
+        block = (block + 1) % 3_000;
+    }
+}
+
 /// The Slurm of this test binary, started on first use.
 pub fn slurm() -> &'static Slurm {
     SLURM.get_or_init(start_slurm)
@@ -23,8 +53,7 @@ fn start_slurm() -> Slurm {
     let me = std::process::id();
     let dir = std::env::temp_dir().join(format!("pipeline-slurm-{me}"));
     let _ = std::fs::remove_dir_all(&dir);
-    // Ports of our own (slurmctld, slurmd), so that two test binaries never share one.
-    let port = 20_000 + (me % 20_000) * 2;
+    let port = free_ports(Service::Slurm);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/services/slurm.sh");
     let out = Command::new("bash")
         .arg(&script)
@@ -106,7 +135,7 @@ static S3_SHARED: OnceLock<S3> = OnceLock::new();
 
 /// The S3 server of this test binary, started on first use (tests use buckets of their own).
 pub fn s3() -> &'static S3 {
-    S3_SHARED.get_or_init(|| S3::start(30_000 + (std::process::id() % 15_000) as u16 * 2))
+    S3_SHARED.get_or_init(|| S3::start(free_ports(Service::S3)))
 }
 
 fn moto_program() -> String {
