@@ -225,10 +225,10 @@ fn vertical<'a>(wt: &[f64; WINDOW], tap: &impl Fn(usize) -> &'a [f64], out: &mut
     for (o, &m) in out.iter_mut().zip(mid) {
         *o = wt[RADIUS] * m;
     }
-    for k in 0..RADIUS {
+    for (k, &wk) in wt.iter().enumerate().take(RADIUS) {
         let (lo, hi) = (tap(k), tap(WINDOW - 1 - k));
         for ((o, &l), &u) in out.iter_mut().zip(lo).zip(hi) {
-            *o = wt[k].mul_add(l + u, *o);
+            *o = wk.mul_add(l + u, *o);
         }
     }
 }
