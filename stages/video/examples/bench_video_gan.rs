@@ -20,6 +20,10 @@
 //! warm-up iterations, then ITERS timed ones; reported are the median and mean wall seconds per
 //! iteration, CPU seconds per iteration (/proc/self/stat), the parameter counts of both sides
 //! (they must be equal) and `ratio_ours_over_torch` of the medians (≤ 1.0: at least as fast).
+//!
+//! Our side runs as the `pipeline` binary does: mimalloc with purging disabled
+//! (`MIMALLOC_PURGE_DELAY=-1` in the child's environment), so that the fresh buffer candle
+//! allocates for every op reuses committed memory instead of page-faulting it in again.
 
 use std::process::Command;
 use std::time::Instant;
@@ -31,6 +35,9 @@ use video::model::{Architecture, Clip, ModelKind};
 /// Set in the child process that runs one configuration of our side.
 const CHILD: &str = "BENCH_VIDEO_GAN_CHILD";
 const WARMUP: usize = 2;
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 #[path = "../../../examples/common/cpu.rs"]
 mod cpu;
@@ -202,6 +209,7 @@ fn main() {
             let ours = run(Command::new(&exe)
                 .args([model.clone(), width.to_string(), batch.to_string(), iters.to_string()])
                 .env(CHILD, "1")
+                .env("MIMALLOC_PURGE_DELAY", "-1")
                 .env("RAYON_NUM_THREADS", t.to_string()));
             let torch = run(Command::new(&python)
                 .arg(script)
