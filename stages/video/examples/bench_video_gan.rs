@@ -18,8 +18,10 @@
 //! builds its model at `Architecture { width, ..Architecture::spec(model) }` with
 //! `TrainConfig::spec(model)`, makes a fixed pseudo-random batch of clips in [−1, 1], runs 2
 //! warm-up iterations, then ITERS timed ones; reported are the median and mean wall seconds per
-//! iteration, CPU seconds per iteration (/proc/self/stat), the parameter counts of both sides
-//! (they must be equal) and `ratio_ours_over_torch` of the medians (≤ 1.0: at least as fast).
+//! iteration, CPU seconds per iteration (/proc/self/stat), our generator and discriminator
+//! losses of every timed iteration (to check that a speed-up keeps the numbers), the parameter
+//! counts of both sides (they must be equal) and `ratio_ours_over_torch` of the medians (≤ 1.0:
+//! at least as fast).
 //!
 //! Our side runs as the `pipeline` binary does: mimalloc with purging disabled
 //! (`MIMALLOC_PURGE_DELAY=-1` in the child's environment), so that the fresh buffer candle
@@ -101,11 +103,13 @@ fn ours(model: &str, width: f64, batch: usize, iters: usize) -> serde_json::Valu
         trainer.train_step_on(&clip).expect("warm-up iteration");
     }
     let mut wall = Vec::with_capacity(iters);
+    let mut losses = Vec::with_capacity(iters);
     let cpu0 = cpu_seconds();
     for _ in 0..iters {
         let t0 = Instant::now();
-        trainer.train_step_on(&clip).expect("iteration");
+        let row = trainer.train_step_on(&clip).expect("iteration");
         wall.push(t0.elapsed().as_secs_f64());
+        losses.push([row.loss_g, row.loss_d.unwrap_or(f64::NAN)]);
     }
     let cpu = (cpu_seconds() - cpu0) / iters as f64;
     serde_json::json!({
@@ -118,6 +122,7 @@ fn ours(model: &str, width: f64, batch: usize, iters: usize) -> serde_json::Valu
         "median_s": median(&wall),
         "mean_s": wall.iter().sum::<f64>() / iters as f64,
         "cpu_s_per_iteration": cpu,
+        "losses_g_d": losses,
         "generator_params": g_params,
         "discriminator_params": d_params,
     })

@@ -25,7 +25,7 @@
 //! | `state3`  | conv 4×4 valid, bias                 | 5             | linear: the next state    |
 //! | `deconv3` | transposed conv 5×5/2 of the branch  | 128 × 32 × 32 | `bn_deconv3`, ReLU        |
 //! | `deconv4` | transposed conv 5×5/2, bias          | k² × 64 × 64  | linear                    |
-//! | DNA       | softmax over the k² taps, [`transform::dna`] of frame 0 | 3 × 64 × 64 | the next frame |
+//! | DNA       | softmax over the k² taps, [`transform::dna`] of frame 0 ([`transform::dna_softmax`], fused with `deconv4`'s bias) | 3 × 64 × 64 | the next frame |
 //!
 //! Discriminator (`discriminator.…`, LeakyReLU(0.2) after every hidden layer):
 //!
@@ -52,6 +52,7 @@
 use candle_core::{bail, Device, Result, Tensor, Var};
 use conv3d::{conv2d, conv_transpose2d, Conv2dConfig, ConvTranspose2dConfig};
 use train::batchnorm::{bn_forward, buffers, set_buffer, Activation, BatchNorm, BatchNormInit};
+use train::bias_act::bias_act;
 use train::Init;
 
 use super::{tile2d, transform, Architecture, Clip, Mode, ModelKind, Predicted, VideoGan, STATE};
@@ -149,25 +150,36 @@ struct Pass {
 
 impl Layer {
     fn forward(&self, x: &Tensor, bns: &mut [(String, BatchNorm)], p: Pass) -> Result<Tensor> {
-        let pick = |v: &Var| if p.frozen { v.as_detached_tensor() } else { v.as_tensor().clone() };
-        let w = pick(&self.weight);
-        let h = match &self.op {
-            Op::Conv(c) => conv2d(x, &w, c)?,
-            Op::Deconv(c) => conv_transpose2d(x, &w, c)?,
-        };
+        let h = self.conv(x, p)?;
         if let Some(i) = self.bn {
             return normalize(&mut bns[i].1, &h, p);
         }
-        let h = match &self.bias {
-            Some(b) => {
-                h.broadcast_add(&pick(b).reshape((1, b.as_tensor().elem_count(), 1, 1))?)?
-            }
-            None => h,
+        let act = match self.tail {
+            Tail::BiasActivation => p.act,
+            Tail::Linear | Tail::BatchNorm => Activation::Identity,
         };
-        match self.tail {
-            Tail::BiasActivation => p.act.apply_tensor(&h),
-            Tail::Linear | Tail::BatchNorm => Ok(h),
+        match &self.bias {
+            Some(b) => bias_act(&h, &pick(b, p), act),
+            None => act.apply_tensor(&h),
         }
+    }
+
+    /// The convolution alone, without its bias or what follows.
+    fn conv(&self, x: &Tensor, p: Pass) -> Result<Tensor> {
+        let w = pick(&self.weight, p);
+        match &self.op {
+            Op::Conv(c) => conv2d(x, &w, c),
+            Op::Deconv(c) => conv_transpose2d(x, &w, c),
+        }
+    }
+}
+
+/// `v`, detached when the pass is frozen.
+fn pick(v: &Var, p: Pass) -> Tensor {
+    if p.frozen {
+        v.as_detached_tensor()
+    } else {
+        v.as_tensor().clone()
     }
 }
 
@@ -249,12 +261,16 @@ impl Generator {
         for l in &self.state {
             s = l.forward(&s, &mut self.bns, p)?;
         }
+        // The frame head up to `deconv4`'s convolution; its bias, the softmax over the taps and
+        // the DNA transform are one fused op.
+        let (last, rest) = self.frame.split_last().expect("the frame head has layers");
         let mut m = h;
-        for l in &self.frame {
+        for l in rest {
             m = l.forward(&m, &mut self.bns, p)?;
         }
-        let weights = candle_nn::ops::softmax(&m, 1)?;
-        let predicted = transform::dna(&frame, &weights, self.k)?;
+        let m = last.conv(&m, p)?;
+        let bias = last.bias.as_ref().expect("deconv4 has a bias");
+        let predicted = transform::dna_softmax(&frame, &m, &pick(bias, p), self.k)?;
         Ok(Predicted { frames: predicted.unsqueeze(1)?, states: Some(s.reshape((n, 1, STATE))?) })
     }
 }

@@ -11,9 +11,15 @@
 //! its extra tap after the centre. Edge replication rather than zeros: a pixel that comes from
 //! outside the table is the table's border, not a grey band. Both are compositions of candle
 //! ops (narrow, broadcast multiply, the `conv3d` crate's 2-D convolution), so autograd gives
-//! their gradients in the frame and in the weights or kernels.
+//! their gradients in the frame and in the weights or kernels. [`dna_softmax`] is the DNA
+//! transform fused with the bias and the softmax that make its weights, one CPU op forward and
+//! backward, for the generators' hot path.
 
 use candle_core::{bail, Result, Tensor, D};
+
+mod dna_op;
+
+pub use dna_op::{dna_softmax, dna_softmax_composite};
 
 /// Padding before and after along an axis for a k-tap "same" window.
 pub fn same_padding(k: usize) -> (usize, usize) {
