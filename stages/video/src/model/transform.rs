@@ -17,9 +17,14 @@
 
 use candle_core::{bail, Result, Tensor, D};
 
+mod blend_op;
 mod dna_op;
+mod rows;
 
-pub use dna_op::{dna_softmax, dna_softmax_composite};
+pub use blend_op::{mask_blend, mask_blend_composite};
+pub use dna_op::{
+    dna_softmax, dna_softmax_composite, dna_softmax_steps, dna_softmax_steps_composite,
+};
 
 /// Padding before and after along an axis for a k-tap "same" window.
 pub fn same_padding(k: usize) -> (usize, usize) {
@@ -71,8 +76,14 @@ pub fn dna(frame: &Tensor, weights: &Tensor, k: usize) -> Result<Tensor> {
 /// Convolutional DNA: `frame` (N, C, H, W) and `kernels` (N, K, kh, kw), one set of K kernels
 /// per image; returns (N, K, C, H, W) with `out[n, q, c, y, x] = Σ_ij kernels[n, q, i, j] ·
 /// frame[n, c, y + i − lo_h, x + j − lo_w]` (edge-replicated outside). The kernels are used as
-/// given: normalize them first ([`normalize_kernels`]).
+/// given: normalize them first ([`normalize_kernels`]). A transposed view of [`cdna_by_channel`].
 pub fn cdna(frame: &Tensor, kernels: &Tensor) -> Result<Tensor> {
+    cdna_by_channel(frame, kernels)?.transpose(1, 2)
+}
+
+/// [`cdna`] with the channels first: (N, C, K, H, W), the layout in which one convolution per
+/// image gives them (so that nothing is transposed).
+pub fn cdna_by_channel(frame: &Tensor, kernels: &Tensor) -> Result<Tensor> {
     let (n, c, h, w) = frame.dims4()?;
     let (kn, q, kh, kw) = kernels.dims4()?;
     if kn != n {
@@ -85,8 +96,7 @@ pub fn cdna(frame: &Tensor, kernels: &Tensor) -> Result<Tensor> {
         // output channels: (C, 1, H', W') ⊛ (K, 1, kh, kw) → (C, K, H, W).
         let x = padded.narrow(0, i, 1)?.reshape((c, 1, h + kh - 1, w + kw - 1))?;
         let k = kernels.narrow(0, i, 1)?.reshape((q, 1, kh, kw))?;
-        let y = conv3d::conv2d(&x, &k, &conv3d::Conv2dConfig::default())?;
-        per_image.push(y.transpose(0, 1)?);
+        per_image.push(conv3d::conv2d(&x, &k, &conv3d::Conv2dConfig::default())?);
     }
     Tensor::stack(&per_image, 0)
 }

@@ -6,7 +6,7 @@ use train::batchnorm::{bn_forward, Activation, BatchNormInit};
 use train::Init;
 
 use super::{conv_config, dense, tile3d, Conv, Deconv, GeneratorInputs, Net, PREDICTED, SA};
-use crate::model::transform::{cdna, normalize_kernels};
+use crate::model::transform::{cdna_by_channel, mask_blend, normalize_kernels};
 use crate::model::{Architecture, Mode};
 
 /// Side of the bottleneck (64 / 8).
@@ -137,17 +137,15 @@ impl CdnaGenerator {
             h = deconv.forward(&h)?;
             h = bn_forward(&mut bns[e + i].1, &h, Activation::Relu, mode, false)?;
         }
-        let masks = candle_nn::ops::softmax(&self.masks.forward(&h, false)?, 1)?;
+        let masks = self.masks.forward(&h, false)?;
 
+        // Every step's K transformations of frame₂ at once, (N, 3, K, 4, H, W), then the masks'
+        // softmax and blend (mask 0 the copy of frame₂) in one fused op.
         let last = &inputs.last;
-        let mut steps = Vec::with_capacity(PREDICTED);
-        for t in 0..PREDICTED {
-            let kernels_t = kernels.narrow(2, t, 1)?.squeeze(2)?.contiguous()?;
-            // (N, K + 1, 3, H, W): the copy of frame₂, then its K transformations.
-            let candidates = Tensor::cat(&[last.unsqueeze(1)?, cdna(last, &kernels_t)?], 1)?;
-            let masks_t = masks.narrow(2, t, 1)?;
-            steps.push(candidates.broadcast_mul(&masks_t)?.sum(1)?);
-        }
-        Tensor::stack(&steps, 1)
+        let (_, c, fh, fw) = last.dims4()?;
+        let all = kernels.reshape((n, self.kernels * PREDICTED, self.k, self.k))?;
+        let moved =
+            cdna_by_channel(last, &all)?.reshape((n, c, self.kernels, PREDICTED, fh, fw))?;
+        mask_blend(&masks, last, &moved)
     }
 }

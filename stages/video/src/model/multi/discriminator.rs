@@ -59,13 +59,13 @@ impl Discriminator {
         let last = self.convs.len() - 1;
         let mut h = x;
         for (i, conv) in self.convs.iter().enumerate() {
-            h = conv.forward(&h, frozen)?;
             h = if i == 0 {
-                Activation::LeakyRelu.apply_tensor(&h)?
+                conv.forward_act(&h, frozen, Activation::LeakyRelu)?
             } else if i < last {
+                let h = conv.forward(&h, frozen)?;
                 bn_forward(&mut self.net.bns[i - 1].1, &h, Activation::LeakyRelu, mode, frozen)?
             } else {
-                h
+                conv.forward(&h, frozen)?
             };
         }
         h.flatten_all()

@@ -7,7 +7,7 @@ use train::batchnorm::{bn_forward, Activation, BatchNormInit};
 use train::Init;
 
 use super::{tile3d, Conv, Deconv, GeneratorInputs, Net, CONTEXT, PREDICTED, SA};
-use crate::model::transform::dna;
+use crate::model::transform::dna_softmax_steps;
 use crate::model::{Architecture, Mode};
 
 pub(super) struct DnaGenerator {
@@ -76,12 +76,9 @@ impl DnaGenerator {
         let h = Tensor::cat(&[h, tile3d(&inputs.state_actions, 1, hh, ww)?], 1)?;
         let h = self.decoder[0].forward(&h)?;
         let h = bn_forward(&mut bns[self.encoder.len()].1, &h, Activation::Relu, mode, false)?;
-        let weights = candle_nn::ops::softmax(&self.decoder[1].forward(&h)?, 1)?;
-        let mut steps = Vec::with_capacity(PREDICTED);
-        for t in 0..PREDICTED {
-            let weights_t = weights.narrow(2, t, 1)?.squeeze(2)?;
-            steps.push(dna(&inputs.last, &weights_t, self.k)?);
-        }
-        Tensor::stack(&steps, 1)
+        // deconv2's bias, the softmax over the taps and the four steps' DNA: one fused op.
+        let logits = self.decoder[1].conv(&h)?;
+        let bias = self.decoder[1].bias.as_ref().expect("deconv2 has a bias");
+        dna_softmax_steps(&inputs.last, &logits, bias.as_tensor(), self.k)
     }
 }

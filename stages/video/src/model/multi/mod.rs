@@ -78,6 +78,8 @@ mod tests;
 
 use candle_core::{bail, Device, Result, Tensor, Var};
 use conv3d::{Conv3dConfig, ConvTranspose3dConfig};
+use train::batchnorm::Activation;
+use train::bias_act::bias_act;
 use train::Init;
 
 use super::{Architecture, Clip, Mode, ModelKind, Predicted, VideoGan};
@@ -233,13 +235,6 @@ fn pick(v: &Var, frozen: bool) -> Tensor {
     }
 }
 
-/// `x` (N, C, …) plus the per-channel `bias` (C).
-fn add_bias(x: &Tensor, bias: &Tensor) -> Result<Tensor> {
-    let mut shape = vec![1; x.rank()];
-    shape[1] = bias.elem_count();
-    x.broadcast_add(&bias.reshape(shape)?)
-}
-
 /// The (N, C) values `v` tiled to (N, C, t, h, w).
 fn tile3d(v: &Tensor, t: usize, h: usize, w: usize) -> Result<Tensor> {
     let (n, c) = v.dims2()?;
@@ -271,10 +266,15 @@ impl Conv {
     }
 
     fn forward(&self, x: &Tensor, frozen: bool) -> Result<Tensor> {
+        self.forward_act(x, frozen, Activation::Identity)
+    }
+
+    /// The convolution, its bias (fused with `act`, [`bias_act`]) and `act`.
+    fn forward_act(&self, x: &Tensor, frozen: bool, act: Activation) -> Result<Tensor> {
         let y = conv3d::conv3d_with(x, &pick(&self.weight, frozen), &self.config)?;
         match &self.bias {
-            Some(b) => add_bias(&y, &pick(b, frozen)),
-            None => Ok(y),
+            Some(b) => bias_act(&y, &pick(b, frozen), act),
+            None => act.apply_tensor(&y),
         }
     }
 }
@@ -304,11 +304,16 @@ impl Deconv {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = conv3d::conv_transpose3d_with(x, self.weight.as_tensor(), &self.config)?;
+        let y = self.conv(x)?;
         match &self.bias {
-            Some(b) => add_bias(&y, b.as_tensor()),
+            Some(b) => bias_act(&y, b.as_tensor(), Activation::Identity),
             None => Ok(y),
         }
+    }
+
+    /// The transposed convolution alone, without its bias.
+    fn conv(&self, x: &Tensor) -> Result<Tensor> {
+        conv3d::conv_transpose3d_with(x, self.weight.as_tensor(), &self.config)
     }
 }
 

@@ -16,9 +16,10 @@
 
 use std::sync::{Arc, Mutex};
 
-use candle_core::{bail, CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType};
+use candle_core::{bail, CpuStorage, CustomOp3, DType, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+use super::rows::{data, softmax_rows, softmax_rows_backward, zero, Real, Rows};
 use super::{dna, same_padding};
 
 /// `dna(frame, softmax(logits + bias over the taps), k)`: `frame` (N, C, H, W), `logits`
@@ -26,6 +27,19 @@ use super::{dna, same_padding};
 /// softmax over the tap axis; returns (N, C, H, W) (see [`dna`] for the taps' order and the
 /// edge replication).
 pub fn dna_softmax(frame: &Tensor, logits: &Tensor, bias: &Tensor, k: usize) -> Result<Tensor> {
+    let (n, _, h, w) = logits.dims4()?;
+    let y = dna_softmax_steps(frame, &logits.reshape((n, k * k, 1, h, w))?, bias, k)?;
+    y.squeeze(1)
+}
+
+/// [`dna_softmax`] for S steps at once: `logits` (N, k², S, H, W) give step s the weights
+/// `softmax(logits[:, :, s] + bias)` on the same `frame` (N, C, H, W); returns (N, S, C, H, W).
+pub fn dna_softmax_steps(
+    frame: &Tensor,
+    logits: &Tensor,
+    bias: &Tensor,
+    k: usize,
+) -> Result<Tensor> {
     let g = geometry(frame, logits, bias, k)?;
     let dtype = frame.dtype();
     let fits = frame.device().is_cpu()
@@ -33,7 +47,7 @@ pub fn dna_softmax(frame: &Tensor, logits: &Tensor, bias: &Tensor, k: usize) -> 
         && logits.dtype() == dtype
         && bias.dtype() == dtype;
     if !fits {
-        return dna_softmax_composite(frame, logits, bias, k);
+        return dna_softmax_steps_composite(frame, logits, bias, k);
     }
     let op = DnaSoftmax { g, saved: Arc::default() };
     frame.contiguous()?.apply_op3(&logits.contiguous()?, &bias.contiguous()?, op)
@@ -50,11 +64,28 @@ pub fn dna_softmax_composite(
     dna(frame, &candle_nn::ops::softmax(&z, 1)?, k)
 }
 
-/// The shapes of one call.
+/// [`dna_softmax_steps`] composed of candle ops (any device and dtype).
+pub fn dna_softmax_steps_composite(
+    frame: &Tensor,
+    logits: &Tensor,
+    bias: &Tensor,
+    k: usize,
+) -> Result<Tensor> {
+    let steps = logits.dim(2)?;
+    let z = logits.broadcast_add(&bias.reshape((1, k * k, 1, 1, 1))?)?;
+    let weights = candle_nn::ops::softmax(&z, 1)?;
+    let out = (0..steps)
+        .map(|s| dna(frame, &weights.narrow(2, s, 1)?.squeeze(2)?, k))
+        .collect::<Result<Vec<_>>>()?;
+    Tensor::stack(&out, 1)
+}
+
+/// The shapes of one call: N images of C channels, S steps, H × W, k × k taps.
 #[derive(Clone, Copy, Debug)]
 struct Geom {
     n: usize,
     c: usize,
+    s: usize,
     h: usize,
     w: usize,
     k: usize,
@@ -71,58 +102,42 @@ impl Geom {
     fn padded(&self) -> (usize, usize) {
         (self.h + self.k - 1, self.w + self.k - 1)
     }
+    /// Values per image of the frame (and of one step of the output) and of the logits.
+    fn lens(&self) -> (usize, usize) {
+        (self.c * self.plane(), self.taps() * self.s * self.plane())
+    }
+    /// The taps of line `y` of step `s` in an image's logits.
+    fn taps_of(&self, s: usize, y: usize) -> Rows {
+        let hw = self.plane();
+        Rows { n: self.taps(), offset: s * hw + y * self.w, stride: self.s * hw, w: self.w }
+    }
+    /// Line `y` of channel `ch` at step `s` in an image's output.
+    fn out_line(&self, s: usize, ch: usize, y: usize) -> std::ops::Range<usize> {
+        let a = ((s * self.c + ch) * self.h + y) * self.w;
+        a..a + self.w
+    }
 }
 
 fn geometry(frame: &Tensor, logits: &Tensor, bias: &Tensor, k: usize) -> Result<Geom> {
     let (n, c, h, w) = frame.dims4()?;
-    if k == 0 || logits.dims() != [n, k * k, h, w] || bias.dims() != [k * k] {
+    let s = if logits.rank() == 5 { logits.dim(2)? } else { 0 };
+    if k == 0 || logits.dims() != [n, k * k, s, h, w] || bias.dims() != [k * k] {
         bail!(
-            "dna_softmax: logits {:?} and bias {:?} do not fit a frame {:?} and k = {k} (want {:?} and [{}])",
+            "dna_softmax: logits {:?} and bias {:?} do not fit a frame {:?} and k = {k} (want ({n}, {}, S, {h}, {w}) and [{}])",
             logits.dims(),
             bias.dims(),
             frame.dims(),
-            (n, k * k, h, w),
+            k * k,
             k * k
         );
     }
-    Ok(Geom { n, c, h, w, k })
-}
-
-/// Zero of the kernel's float type.
-fn zero<T: Real>() -> T {
-    T::from_f64(0.0)
-}
-
-/// The float types of the kernel.
-trait Real: WithDType {
-    fn exp(self) -> Self;
-}
-
-impl Real for f32 {
-    fn exp(self) -> Self {
-        f32::exp(self)
-    }
-}
-
-impl Real for f64 {
-    fn exp(self) -> Self {
-        f64::exp(self)
-    }
+    Ok(Geom { n, c, s, h, w, k })
 }
 
 struct DnaSoftmax {
     g: Geom,
-    /// The softmax weights (N, k², H, W) of the forward pass, for the backward pass.
+    /// The softmax weights (N, k², S, H, W) of the forward pass, for the backward pass.
     saved: Arc<Mutex<Option<CpuStorage>>>,
-}
-
-/// The contiguous data of an argument.
-fn data<'a, T: WithDType>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [T]> {
-    let all = s.as_slice::<T>()?;
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&all[a..b]),
-        None => bail!("dna_softmax: arguments must be contiguous (this is a bug in pipeline)"),
-    }
 }
 
 /// Channel `src` (h × w) edge-padded into `dst` (ph × pw): `lo` before and the rest after.
@@ -160,58 +175,42 @@ fn fold<T: Real>(src: &[T], dst: &mut [T], g: &Geom) {
     }
 }
 
-/// The softmax over the taps of row `y` of one image: `p[t·hw + y·w + x]` from the logits
-/// `l` plus the bias, `s` a row of scratch.
-fn softmax_row<T: Real>(l: &[T], bias: &[T], p: &mut [T], s: &mut [T], y: usize, g: &Geom) {
-    let (hw, w) = (g.plane(), g.w);
-    let row = |t: usize| t * hw + y * w..t * hw + (y + 1) * w;
-    s.fill(T::from_f64(f64::NEG_INFINITY));
-    for (t, &b) in bias.iter().enumerate() {
-        let r = row(t);
-        for ((pv, &lv), m) in p[r.clone()].iter_mut().zip(&l[r]).zip(s.iter_mut()) {
-            *pv = lv + b;
-            if *pv > *m {
-                *m = *pv;
-            }
-        }
+/// The image `f` (C, H, W) edge-padded, channel after channel.
+fn padded_image<T: Real>(f: &[T], g: &Geom) -> Vec<T> {
+    let (ph, pw) = g.padded();
+    let hw = g.plane();
+    let mut padded = vec![zero::<T>(); g.c * ph * pw];
+    for (ch, dst) in padded.chunks_exact_mut(ph * pw).enumerate() {
+        pad(&f[ch * hw..(ch + 1) * hw], dst, g);
     }
-    // The row's maxima, then the exponentials' sums in the same scratch, one after the other.
-    let maxima: Vec<T> = s.to_vec();
-    s.fill(zero::<T>());
-    for t in 0..g.taps() {
-        for ((pv, sum), &m) in p[row(t)].iter_mut().zip(s.iter_mut()).zip(&maxima) {
-            *pv = (*pv - m).exp();
-            *sum += *pv;
-        }
-    }
-    for t in 0..g.taps() {
-        for (pv, &sum) in p[row(t)].iter_mut().zip(s.iter()) {
-            *pv /= sum;
-        }
-    }
+    padded
 }
 
-/// One image: its output `out` (C, H, W) and softmax weights `p` (k², H, W).
+/// One image: its output `out` (S, C, H, W) and softmax weights `p` (k², S, H, W).
 fn forward_image<T: Real>(f: &[T], l: &[T], bias: &[T], out: &mut [T], p: &mut [T], g: &Geom) {
     let (ph, pw) = g.padded();
-    let (hw, w, k) = (g.plane(), g.w, g.k);
-    let mut padded = vec![zero::<T>(); g.c * ph * pw];
-    for ch in 0..g.c {
-        pad(&f[ch * hw..(ch + 1) * hw], &mut padded[ch * ph * pw..(ch + 1) * ph * pw], g);
-    }
-    let mut s = vec![zero::<T>(); w];
-    for y in 0..g.h {
-        softmax_row(l, bias, p, &mut s, y, g);
-        for ch in 0..g.c {
-            let o = &mut out[ch * hw + y * w..ch * hw + (y + 1) * w];
-            o.fill(zero::<T>());
-            for i in 0..k {
-                let prow = &padded[ch * ph * pw + (y + i) * pw..];
-                for j in 0..k {
-                    let t = i * k + j;
-                    let wt = &p[t * hw + y * w..t * hw + (y + 1) * w];
-                    for ((o, &a), &b) in o.iter_mut().zip(wt).zip(&prow[j..j + w]) {
-                        *o += a * b;
+    let (w, k) = (g.w, g.k);
+    let padded = padded_image(f, g);
+    let mut scratch = Vec::new();
+    for s in 0..g.s {
+        for y in 0..g.h {
+            let taps = g.taps_of(s, y);
+            for (t, &b) in bias.iter().enumerate() {
+                for (pv, &lv) in p[taps.at(t)].iter_mut().zip(&l[taps.at(t)]) {
+                    *pv = lv + b;
+                }
+            }
+            softmax_rows(p, taps, &mut scratch);
+            for ch in 0..g.c {
+                let o = &mut out[g.out_line(s, ch, y)];
+                o.fill(zero());
+                for i in 0..k {
+                    let prow = &padded[ch * ph * pw + (y + i) * pw..];
+                    for j in 0..k {
+                        let wt = &p[taps.at(i * k + j)];
+                        for ((o, &a), &b) in o.iter_mut().zip(wt).zip(&prow[j..j + w]) {
+                            *o += a * b;
+                        }
                     }
                 }
             }
@@ -219,69 +218,55 @@ fn forward_image<T: Real>(f: &[T], l: &[T], bias: &[T], out: &mut [T], p: &mut [
     }
 }
 
-/// One image's backward pass: the logits' gradient `dl` (k², H, W), the frame's `df` (C, H, W)
-/// when it is wanted, and the bias gradient's sum over the image (f64 per tap).
+/// One image's gradients: the logits' `dl` (k², S, H, W) and, when it is wanted, the frame's
+/// `df` (C, H, W).
 struct Grads<'a, T> {
     dl: &'a mut [T],
     df: Option<&'a mut [T]>,
 }
 
+/// One image's backward pass; returns the bias gradient's sums over the image (f64 per tap).
 fn backward_image<T: Real>(f: &[T], p: &[T], dy: &[T], out: Grads<'_, T>, g: &Geom) -> Vec<f64> {
     let (ph, pw) = g.padded();
-    let (hw, w, k, taps) = (g.plane(), g.w, g.k, g.taps());
-    let mut padded = vec![zero::<T>(); g.c * ph * pw];
-    for ch in 0..g.c {
-        pad(&f[ch * hw..(ch + 1) * hw], &mut padded[ch * ph * pw..(ch + 1) * ph * pw], g);
-    }
+    let (w, k, taps) = (g.w, g.k, g.taps());
+    let padded = padded_image(f, g);
     let mut dpad = out.df.as_ref().map(|_| vec![zero::<T>(); g.c * ph * pw]);
     let mut dp = vec![zero::<T>(); taps * w];
-    let mut dot = vec![zero::<T>(); w];
+    let mut dot = Vec::new();
     let mut db = vec![0f64; taps];
-    for y in 0..g.h {
-        // The gradient in each tap's weight: Σ_c dy · the shifted frame.
-        dp.fill(zero::<T>());
-        for ch in 0..g.c {
-            let gy = &dy[ch * hw + y * w..ch * hw + (y + 1) * w];
-            for i in 0..k {
-                let prow = &padded[ch * ph * pw + (y + i) * pw..];
-                for j in 0..k {
-                    let d = &mut dp[(i * k + j) * w..(i * k + j + 1) * w];
-                    for ((d, &a), &b) in d.iter_mut().zip(gy).zip(&prow[j..j + w]) {
-                        *d += a * b;
+    for s in 0..g.s {
+        for y in 0..g.h {
+            let rows = g.taps_of(s, y);
+            // The gradient in each tap's weight: Σ_c dy · the shifted frame.
+            dp.fill(zero());
+            for ch in 0..g.c {
+                let gy = &dy[g.out_line(s, ch, y)];
+                for i in 0..k {
+                    let prow = &padded[ch * ph * pw + (y + i) * pw..];
+                    for j in 0..k {
+                        let d = &mut dp[(i * k + j) * w..(i * k + j + 1) * w];
+                        for ((d, &a), &b) in d.iter_mut().zip(gy).zip(&prow[j..j + w]) {
+                            *d += a * b;
+                        }
                     }
                 }
             }
-        }
-        // Through the softmax: dz_t = p_t (dp_t − Σ_s p_s dp_s).
-        dot.fill(zero::<T>());
-        for t in 0..taps {
-            let pt = &p[t * hw + y * w..t * hw + (y + 1) * w];
-            for ((s, &a), &b) in dot.iter_mut().zip(pt).zip(&dp[t * w..(t + 1) * w]) {
-                *s += a * b;
-            }
-        }
-        for (t, dbt) in db.iter_mut().enumerate() {
-            let r = t * hw + y * w..t * hw + (y + 1) * w;
-            let mut sum = 0f64;
-            for (((o, &a), &b), &s) in
-                out.dl[r.clone()].iter_mut().zip(&p[r]).zip(&dp[t * w..(t + 1) * w]).zip(&dot)
+            for (acc, sum) in
+                db.iter_mut().zip(softmax_rows_backward(p, &dp, out.dl, rows, &mut dot))
             {
-                *o = a * (b - s);
-                sum += o.to_f64();
+                *acc += sum;
             }
-            *dbt += sum;
-        }
-        // The frame's gradient, into the padded copy: p_t · dy at every tap's source pixel.
-        if let Some(dpad) = dpad.as_mut() {
-            for ch in 0..g.c {
-                let gy = &dy[ch * hw + y * w..ch * hw + (y + 1) * w];
-                for i in 0..k {
-                    let drow = &mut dpad[ch * ph * pw + (y + i) * pw..];
-                    for j in 0..k {
-                        let t = i * k + j;
-                        let pt = &p[t * hw + y * w..t * hw + (y + 1) * w];
-                        for ((d, &a), &b) in drow[j..j + w].iter_mut().zip(pt).zip(gy) {
-                            *d += a * b;
+            // The frame's gradient, into the padded copy: p_t · dy at every tap's source pixel.
+            if let Some(dpad) = dpad.as_mut() {
+                for ch in 0..g.c {
+                    let gy = &dy[g.out_line(s, ch, y)];
+                    for i in 0..k {
+                        let drow = &mut dpad[ch * ph * pw + (y + i) * pw..];
+                        for j in 0..k {
+                            let pt = &p[rows.at(i * k + j)];
+                            for ((d, &a), &b) in drow[j..j + w].iter_mut().zip(pt).zip(gy) {
+                                *d += a * b;
+                            }
                         }
                     }
                 }
@@ -289,9 +274,10 @@ fn backward_image<T: Real>(f: &[T], p: &[T], dy: &[T], out: Grads<'_, T>, g: &Ge
         }
     }
     if let (Some(dpad), Some(df)) = (dpad, out.df) {
-        df.fill(zero::<T>());
-        for ch in 0..g.c {
-            fold(&dpad[ch * ph * pw..(ch + 1) * ph * pw], &mut df[ch * hw..(ch + 1) * hw], g);
+        let hw = g.plane();
+        df.fill(zero());
+        for (ch, src) in dpad.chunks_exact(ph * pw).enumerate() {
+            fold(src, &mut df[ch * hw..(ch + 1) * hw], g);
         }
     }
     db
@@ -300,13 +286,13 @@ fn backward_image<T: Real>(f: &[T], p: &[T], dy: &[T], out: Grads<'_, T>, g: &Ge
 impl DnaSoftmax {
     fn forward<T: Real>(&self, f: &[T], l: &[T], bias: &[T]) -> (Vec<T>, Vec<T>) {
         let g = &self.g;
-        let (fl, ll) = (g.c * g.plane(), g.taps() * g.plane());
-        let mut out = vec![zero::<T>(); g.n * fl];
+        let (fl, ll) = g.lens();
+        let mut out = vec![zero::<T>(); g.n * g.s * fl];
         let mut p = vec![zero::<T>(); g.n * ll];
         if fl == 0 || ll == 0 {
             return (out, p);
         }
-        out.par_chunks_mut(fl)
+        out.par_chunks_mut(g.s * fl)
             .zip(p.par_chunks_mut(ll))
             .zip(f.par_chunks(fl).zip(l.par_chunks(ll)))
             .for_each(|((o, p), (f, l))| forward_image(f, l, bias, o, p, g));
@@ -322,13 +308,13 @@ impl DnaSoftmax {
         frame_grad: bool,
     ) -> (Vec<T>, Option<Vec<T>>, Vec<T>) {
         let g = &self.g;
-        let (fl, ll) = (g.c * g.plane(), g.taps() * g.plane());
+        let (fl, ll) = g.lens();
         let mut dl = vec![zero::<T>(); g.n * ll];
         let mut df = frame_grad.then(|| vec![zero::<T>(); g.n * fl]);
         if fl == 0 || ll == 0 {
             return (dl, df, vec![zero::<T>(); g.taps()]);
         }
-        let inputs = f.par_chunks(fl).zip(p.par_chunks(ll)).zip(dy.par_chunks(fl));
+        let inputs = f.par_chunks(fl).zip(p.par_chunks(ll)).zip(dy.par_chunks(g.s * fl));
         let sums: Vec<Vec<f64>> = match df.as_mut() {
             Some(df) => dl
                 .par_chunks_mut(ll)
@@ -344,6 +330,7 @@ impl DnaSoftmax {
                 .map(|(dl, ((f, p), dy))| backward_image(f, p, dy, Grads { dl, df: None }, g))
                 .collect(),
         };
+        // Per-image sums added in image order: the same whatever the thread count.
         let mut db = vec![0f64; g.taps()];
         for s in &sums {
             for (a, &b) in db.iter_mut().zip(s) {
@@ -353,6 +340,8 @@ impl DnaSoftmax {
         (dl, df, db.into_iter().map(T::from_f64).collect())
     }
 }
+
+const NAME: &str = "dna_softmax";
 
 impl CustomOp3 for DnaSoftmax {
     fn name(&self) -> &'static str {
@@ -370,17 +359,20 @@ impl CustomOp3 for DnaSoftmax {
     ) -> Result<(CpuStorage, Shape)> {
         let (out, p) = match s1 {
             CpuStorage::F32(_) => {
-                let (o, p) = self.forward::<f32>(data(s1, l1)?, data(s2, l2)?, data(s3, l3)?);
+                let (f, l, b) = (data(s1, l1, NAME)?, data(s2, l2, NAME)?, data(s3, l3, NAME)?);
+                let (o, p) = self.forward::<f32>(f, l, b);
                 (CpuStorage::F32(o), CpuStorage::F32(p))
             }
             CpuStorage::F64(_) => {
-                let (o, p) = self.forward::<f64>(data(s1, l1)?, data(s2, l2)?, data(s3, l3)?);
+                let (f, l, b) = (data(s1, l1, NAME)?, data(s2, l2, NAME)?, data(s3, l3, NAME)?);
+                let (o, p) = self.forward::<f64>(f, l, b);
                 (CpuStorage::F64(o), CpuStorage::F64(p))
             }
-            _ => bail!("dna_softmax: f32 or f64 only (this is a bug in pipeline)"),
+            _ => bail!("{NAME}: f32 or f64 only (this is a bug in pipeline)"),
         };
         *self.saved.lock().expect("dna-softmax weights lock") = Some(p);
-        Ok((out, l1.shape().clone()))
+        let g = &self.g;
+        Ok((out, Shape::from((g.n, g.s, g.c, g.h, g.w))))
     }
 
     fn bwd(
@@ -390,16 +382,16 @@ impl CustomOp3 for DnaSoftmax {
         bias: &Tensor,
         _res: &Tensor,
         grad_res: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    ) -> Result<Three> {
         let saved = self.saved.lock().expect("dna-softmax weights lock");
         let Some(p) = saved.as_ref() else {
-            bail!("dna_softmax: backward before forward (this is a bug in pipeline)")
+            bail!("{NAME}: backward before forward (this is a bug in pipeline)")
         };
         let wants = [frame.track_op(), logits.track_op(), bias.track_op()];
         match p {
             CpuStorage::F32(p) => self.bwd_typed(frame, logits, bias, p, grad_res, wants),
             CpuStorage::F64(p) => self.bwd_typed(frame, logits, bias, p, grad_res, wants),
-            _ => bail!("dna_softmax: f32 or f64 only (this is a bug in pipeline)"),
+            _ => bail!("{NAME}: f32 or f64 only (this is a bug in pipeline)"),
         }
     }
 }
@@ -497,6 +489,26 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn several_steps_equal_the_composition_in_value_and_gradients() {
+        let (k, [n, c, s, h, w]) = (4, [2, 3, 3, 5, 6]);
+        let frame = values(&[n, c, h, w], 21, 1.0);
+        let logits = values(&[n, k * k, s, h, w], 22, 3.0);
+        let bias = values(&[k * k], 23, 1.0);
+        let probe = values(&[n, s, c, h, w], 24, 1.0);
+        let inputs = [&frame, &logits, &bias, &probe];
+        let fused = run(dna_softmax_steps, inputs, k, DType::F64);
+        let composite = run(dna_softmax_steps_composite, inputs, k, DType::F64);
+        for (i, (a, b)) in fused.iter().zip(&composite).enumerate() {
+            close(a, b, 1e-12, &format!("steps, result {i}"));
+        }
+        // Step s is the one-step op on the logits of step s.
+        let one =
+            dna_softmax(&frame, &logits.narrow(2, 1, 1).unwrap().squeeze(2).unwrap(), &bias, k);
+        let step = dna_softmax_steps(&frame, &logits, &bias, k).unwrap();
+        assert_eq!(flat(&one.unwrap()), flat(&step.narrow(1, 1, 1).unwrap()));
     }
 
     #[test]
