@@ -92,14 +92,10 @@ fn input(clip: &Clip, future: &Tensor, resolution: usize) -> Result<Tensor> {
             clip.state_actions.dims()
         );
     }
-    let video = Tensor::cat(&[clip.frames.narrow(1, 0, CONTEXT)?, future.clone()], 1)?;
-    let video = video.transpose(1, 2)?;
     let mut keep = vec![1f32; frames * SA];
     keep[(frames - 1) * SA + STATE..].fill(0.0);
     let keep = Tensor::from_vec(keep, (1, frames, SA), clip.state_actions.device())?
         .to_dtype(clip.state_actions.dtype())?;
     let sa = clip.state_actions.narrow(1, 0, frames)?.broadcast_mul(&keep)?;
-    let sa =
-        sa.transpose(1, 2)?.reshape((n, SA, frames, 1, 1))?.broadcast_as((n, SA, frames, h, w))?;
-    Tensor::cat(&[video, sa], 1)?.contiguous()
+    super::clip_input::input(&clip.frames.narrow(1, 0, CONTEXT)?, future, &sa)
 }

@@ -71,6 +71,7 @@
 //! [`transform::dna`]: super::transform::dna
 
 mod cdna;
+mod clip_input;
 mod discriminator;
 mod dna;
 #[cfg(test)]
