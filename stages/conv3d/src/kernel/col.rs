@@ -29,9 +29,25 @@ pub(crate) struct Block {
     pub rows: Range<usize>,
     pub planes: Range<usize>,
     pub lines: Range<usize>,
+    /// Per row of the block, the offset in the phase volumes of the window it reads
+    /// ([`Phases::window`]): the same for every sample, so computed once per block rather than
+    /// per row and sample (the 4³ and 2×2 layers have thousands of rows of a few columns).
+    windows: Vec<usize>,
 }
 
 impl Block {
+    pub fn new(
+        g: &Geometry,
+        rows: Range<usize>,
+        planes: Range<usize>,
+        lines: Range<usize>,
+    ) -> Self {
+        let mut b = Self { rows, planes, lines, windows: Vec::new() };
+        let ph = Phases::new(g, &b);
+        b.windows = b.rows.clone().map(|row| ph.window(g, taps(row, g.k).1)).collect();
+        b
+    }
+
     /// Number of columns: small-side voxels of the block.
     pub fn cols(&self, g: &Geometry) -> usize {
         self.planes.len() * self.lines.len() * g.small[2]
@@ -254,16 +270,16 @@ pub(crate) fn vol2col_block<T: Elem>(
     scratch: &mut Vec<T>,
 ) {
     let (ph, runs, ncols) = setup(g, b, col.len(), ld);
-    let (k, chan) = (g.k, g.big_len());
+    let (per_channel, chan) = (g.k.iter().product::<usize>(), g.big_len());
     let mut built = None;
-    for (i, row) in b.rows.clone().enumerate() {
-        let (ci, t) = taps(row, k);
+    for (i, (row, &window)) in b.rows.clone().zip(&b.windows).enumerate() {
+        let ci = row / per_channel;
         if built != Some(ci) {
             ph.build(&x[ci * chan..(ci + 1) * chan], scratch);
             built = Some(ci);
         }
         let out = &mut col[i * ld..i * ld + ncols];
-        let src = &scratch[ph.window(g, t)..];
+        let src = &scratch[window..];
         runs.dispatch(|s, d, n| out[d..d + n].copy_from_slice(&src[s..s + n]));
     }
 }
@@ -279,10 +295,10 @@ pub(crate) fn col2vol_block<T: Elem>(
     scratch: &mut Vec<T>,
 ) {
     let (ph, runs, ncols) = setup(g, b, col.len(), ld);
-    let (k, chan) = (g.k, g.big_len());
+    let (per_channel, chan) = (g.k.iter().product::<usize>(), g.big_len());
     let mut open: Option<usize> = None;
-    for (i, row) in b.rows.clone().enumerate() {
-        let (ci, t) = taps(row, k);
+    for (i, (row, &window)) in b.rows.clone().zip(&b.windows).enumerate() {
+        let ci = row / per_channel;
         if open != Some(ci) {
             if let Some(prev) = open {
                 ph.scatter(scratch, &mut x[prev * chan..(prev + 1) * chan]);
@@ -292,7 +308,7 @@ pub(crate) fn col2vol_block<T: Elem>(
             open = Some(ci);
         }
         let src = &col[i * ld..i * ld + ncols];
-        let dst = &mut scratch[ph.window(g, t)..];
+        let dst = &mut scratch[window..];
         runs.dispatch(|s, d, n| {
             for (o, &v) in dst[s..s + n].iter_mut().zip(&src[d..d + n]) {
                 *o += v;

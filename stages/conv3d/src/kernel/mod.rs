@@ -197,7 +197,7 @@ fn plan(g: &Geometry) -> Plan {
         let sr = (BLOCK_ELEMS / (group * cols)).max(16).min(nrows.max(1));
         for r0 in (0..nrows).step_by(sr) {
             let rows = r0..(r0 + sr).min(nrows);
-            blocks.push(Block { rows, planes: planes.clone(), lines: lines.clone() });
+            blocks.push(Block::new(g, rows, planes.clone(), lines.clone()));
         }
     }
     Plan { group, blocks }
