@@ -18,8 +18,14 @@
 //! builds its model at `Architecture { width, ..Architecture::spec(model) }` with
 //! `TrainConfig::spec(model)`, makes a fixed pseudo-random batch of clips in [−1, 1], runs 2
 //! warm-up iterations, then ITERS timed ones; reported are the median and mean wall seconds per
-//! iteration, CPU seconds per iteration (/proc/self/stat), the parameter counts of both sides
-//! (they must be equal) and `ratio_ours_over_torch` of the medians (≤ 1.0: at least as fast).
+//! iteration, CPU seconds per iteration (/proc/self/stat), our generator and discriminator
+//! losses of every timed iteration (to check that a speed-up keeps the numbers), the parameter
+//! counts of both sides (they must be equal) and `ratio_ours_over_torch` of the medians (≤ 1.0:
+//! at least as fast).
+//!
+//! Our side runs as the `pipeline` binary does: mimalloc with purging disabled
+//! (`MIMALLOC_PURGE_DELAY=-1` in the child's environment), so that the fresh buffer candle
+//! allocates for every op reuses committed memory instead of page-faulting it in again.
 
 use std::process::Command;
 use std::time::Instant;
@@ -31,6 +37,9 @@ use video::model::{Architecture, Clip, ModelKind};
 /// Set in the child process that runs one configuration of our side.
 const CHILD: &str = "BENCH_VIDEO_GAN_CHILD";
 const WARMUP: usize = 2;
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 #[path = "../../../examples/common/cpu.rs"]
 mod cpu;
@@ -94,11 +103,13 @@ fn ours(model: &str, width: f64, batch: usize, iters: usize) -> serde_json::Valu
         trainer.train_step_on(&clip).expect("warm-up iteration");
     }
     let mut wall = Vec::with_capacity(iters);
+    let mut losses = Vec::with_capacity(iters);
     let cpu0 = cpu_seconds();
     for _ in 0..iters {
         let t0 = Instant::now();
-        trainer.train_step_on(&clip).expect("iteration");
+        let row = trainer.train_step_on(&clip).expect("iteration");
         wall.push(t0.elapsed().as_secs_f64());
+        losses.push([row.loss_g, row.loss_d.unwrap_or(f64::NAN)]);
     }
     let cpu = (cpu_seconds() - cpu0) / iters as f64;
     serde_json::json!({
@@ -111,6 +122,7 @@ fn ours(model: &str, width: f64, batch: usize, iters: usize) -> serde_json::Valu
         "median_s": median(&wall),
         "mean_s": wall.iter().sum::<f64>() / iters as f64,
         "cpu_s_per_iteration": cpu,
+        "losses_g_d": losses,
         "generator_params": g_params,
         "discriminator_params": d_params,
     })
@@ -202,6 +214,7 @@ fn main() {
             let ours = run(Command::new(&exe)
                 .args([model.clone(), width.to_string(), batch.to_string(), iters.to_string()])
                 .env(CHILD, "1")
+                .env("MIMALLOC_PURGE_DELAY", "-1")
                 .env("RAYON_NUM_THREADS", t.to_string()));
             let torch = run(Command::new(&python)
                 .arg(script)
