@@ -16,13 +16,23 @@
 //! (each, median, mean), CPU seconds per iteration (/proc/self/stat), the thread counts of
 //! rayon and of candle's GEMM, and the parameter counts of E + G and of D (the peer must have
 //! the same).
+//!
+//! The allocator is the `pipeline` binary's, which runs the stage: mimalloc with purging
+//! disabled (`MIMALLOC_PURGE_DELAY=-1`, set by re-executing itself unless it is set already).
+//! candle allocates a fresh buffer per op; the system allocator hands the large ones back to
+//! the kernel on free, so every such buffer comes back as page faults (about a fifth of an
+//! iteration here).
 
+use std::process::Command;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use visuomotor::model::vaegan::{Batch, Gan, VaeGan, VaeGanConfig};
 
 const WARMUP: usize = 2;
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 #[path = "../../../examples/common/cpu.rs"]
 mod cpu;
@@ -79,6 +89,15 @@ fn batch(c: &VaeGanConfig, n: usize, device: &Device) -> candle_core::Result<Bat
 }
 
 fn main() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
+        let exe = std::env::current_exe().expect("own path");
+        let status = Command::new(exe)
+            .args(std::env::args_os().skip(1))
+            .env("MIMALLOC_PURGE_DELAY", "-1")
+            .status()
+            .expect("re-exec with MIMALLOC_PURGE_DELAY");
+        std::process::exit(status.code().unwrap_or(1));
+    }
     // A pool of RAYON_NUM_THREADS threads (rayon's default count without it) that the whole
     // iteration runs in, as a stage runs on the engine's pool: the kernels' parallel loops then
     // start from a worker thread instead of handing every op over from the main thread.
