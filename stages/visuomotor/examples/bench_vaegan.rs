@@ -13,7 +13,9 @@
 //! `sagan`, width 1. The batch is fixed and pseudo-random: frames in [−1, 1), the masked frame
 //! the frame with its left half at −1, classes cycling over the six objects and five colours
 //! (the cost of a step does not depend on the values). Reported: wall seconds per iteration
-//! (each, median, mean), CPU seconds per iteration (/proc/self/stat), the thread counts of
+//! (each, median, mean), CPU seconds per iteration (/proc/self/stat), the losses of the warm-up
+//! steps (which changes to the kernels must keep to float rounding; later steps drift further,
+//! Adam turning rounding-level gradients into full-size steps) and of the last, the thread counts of
 //! rayon and of candle's GEMM, and the parameter counts of E + G and of D (the peer must have
 //! the same).
 //!
@@ -27,7 +29,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use visuomotor::model::vaegan::{Batch, Gan, VaeGan, VaeGanConfig};
+use visuomotor::model::vaegan::{Batch, Gan, Losses, VaeGan, VaeGanConfig};
 
 const WARMUP: usize = 2;
 
@@ -123,9 +125,8 @@ fn run() -> serde_json::Value {
     };
     let eg_params = count(&model.opt_eg.vars);
     let d_params = count(&model.opt_d.vars);
-    for _ in 0..WARMUP {
-        model.train_step(&b).expect("warm-up iteration");
-    }
+    let warmup: Vec<Losses> =
+        (0..WARMUP).map(|_| model.train_step(&b).expect("warm-up iteration")).collect();
     let mut wall = Vec::with_capacity(iters);
     let cpu0 = cpu_seconds();
     let mut losses = None;
@@ -136,6 +137,12 @@ fn run() -> serde_json::Value {
     }
     let cpu = (cpu_seconds() - cpu0) / iters as f64;
     let losses = losses.unwrap_or_default();
+    let json = |l: Losses| {
+        serde_json::json!({
+            "d": l.d, "kl": l.kl, "reconstruction": l.reconstruction,
+            "cycle": l.cycle, "adv": l.adv, "feature_matching": l.feature_matching,
+        })
+    };
     serde_json::json!({
             "bench": "vaegan_step",
             "impl": "candle (visuomotor::model::vaegan)",
@@ -154,9 +161,7 @@ fn run() -> serde_json::Value {
             "cpu_s_per_iteration": cpu,
             "eg_params": eg_params,
             "d_params": d_params,
-            "last_losses": {
-                "d": losses.d, "kl": losses.kl, "reconstruction": losses.reconstruction,
-                "cycle": losses.cycle, "adv": losses.adv, "feature_matching": losses.feature_matching,
-            },
+            "warmup_losses": warmup.into_iter().map(json).collect::<Vec<_>>(),
+            "last_losses": json(losses),
     })
 }
