@@ -12,7 +12,10 @@
 //! ```
 //!
 //! The weights can be given from outside ([`SelfAttention::forward_with`]), so that the model
-//! spectrally normalizes them.
+//! spectrally normalizes them. On the CPU the block is one op ([`kernel`]); elsewhere it is
+//! composed of candle ops ([`attend_composed`], also the oracle of the tests).
+
+mod kernel;
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor, Var, WithDType};
@@ -92,8 +95,19 @@ impl SelfAttention {
 }
 
 /// The block's equations (module docs) with weights `[w_f, w_g, w_h]` and
-/// `[b_f, b_g, b_h, γ]`.
-fn attend(
+/// `[b_f, b_g, b_h, γ]`: one op on the CPU in f32 and f64 (the weights and the biases with γ
+/// stacked, so that it has three arguments), the composition elsewhere.
+fn attend(x: &Tensor, weights: &[Tensor; 3], rest: &[Tensor; 4]) -> Result<Tensor> {
+    if !x.device().is_cpu() || !matches!(x.dtype(), DType::F32 | DType::F64) || x.rank() != 4 {
+        return attend_composed(x, weights, rest);
+    }
+    let w = Tensor::cat(weights, 0)?;
+    let b = Tensor::cat(rest, 0)?;
+    x.contiguous()?.apply_op3(&w.contiguous()?, &b, kernel::AttentionOp::new())
+}
+
+/// The block composed of candle ops (any device and dtype).
+pub fn attend_composed(
     x: &Tensor,
     [w_f, w_g, w_h]: &[Tensor; 3],
     [b_f, b_g, b_h, gamma]: &[Tensor; 4],
@@ -128,18 +142,55 @@ pub fn softmax_columns(x: &Tensor) -> Result<Tensor> {
 
 struct SoftmaxColumns;
 
-/// What the softmax needs of f32 and f64.
+/// What the softmax and the attention kernel need of f32 and f64.
 trait Real: WithDType {
+    const ZERO: Self;
+    const ONE: Self;
     fn exp(self) -> Self;
 }
 
 impl Real for f32 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
     fn exp(self) -> Self {
-        f32::exp(self)
+        exp_f32(self)
     }
 }
 
+/// `eˣ` in f32 within about 2 ulp (Cephes' `expf`: x = n·ln 2 + r with |r| ≤ ln 2 / 2, a degree-6
+/// polynomial in r, times 2ⁿ built from its bits), without branches so that the softmax's loops
+/// vectorize: libm's `expf` is a call per element, three quarters of the softmax's time.
+/// Arguments are clamped to [−87, 88] (so e⁻⁸⁷ ≈ 1.6e−38 stands for anything smaller); NaN stays
+/// NaN.
+#[inline]
+fn exp_f32(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // ln 2 in two parts, the first exact in few bits, so that n·LN2_HI is exact.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // 1.5·2²³: adding and subtracting it rounds to the nearest integer.
+    const ROUND: f32 = 12_582_912.0;
+    // Two selects rather than `clamp` or `max`/`min`, which would turn NaN into a bound.
+    let x = if x < -87.0 { -87.0 } else { x };
+    let x = if x > 88.0 { 88.0 } else { x };
+    // t's low mantissa bits hold n + 2²² (t is in [2²³, 2²⁴)): 2ⁿ from integer operations on
+    // its bits, which vectorize where a float-to-int conversion does not.
+    let t = x * LOG2E + ROUND;
+    let n = t - ROUND;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let p = 1.987_569_1e-4;
+    let p = p * r + 1.398_199_9e-3;
+    let p = p * r + 8.333_452e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 1.666_666_5e-1;
+    let p = p * r + 5.000_000_1e-1;
+    let y = p * (r * r) + r + 1.0;
+    y * f32::from_bits(t.to_bits().wrapping_sub(ROUND.to_bits() - 127) << 23)
+}
+
 impl Real for f64 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
     fn exp(self) -> Self {
         f64::exp(self)
     }
@@ -152,30 +203,35 @@ fn matrix(dims: &[usize]) -> (usize, usize) {
 }
 
 fn softmax_fwd<T: Real>(x: &[T], (rows, cols): (usize, usize)) -> Vec<T> {
-    let mut y = vec![T::from_f64(0.0); x.len()];
-    y.par_chunks_mut(rows * cols).zip(x.par_chunks(rows * cols)).for_each(|(y, x)| {
-        let mut max = x[..cols].to_vec();
-        for row in x.chunks_exact(cols).skip(1) {
-            for (m, &v) in max.iter_mut().zip(row) {
-                if v > *m {
-                    *m = v;
-                }
-            }
-        }
-        let mut sum = vec![T::from_f64(0.0); cols];
-        for (yr, xr) in y.chunks_exact_mut(cols).zip(x.chunks_exact(cols)) {
-            for (((o, &v), &m), s) in yr.iter_mut().zip(xr).zip(&max).zip(sum.iter_mut()) {
-                *o = (v - m).exp();
-                *s += *o;
-            }
-        }
-        for yr in y.chunks_exact_mut(cols) {
-            for (o, &s) in yr.iter_mut().zip(&sum) {
-                *o /= s;
-            }
-        }
-    });
+    let mut y = x.to_vec();
+    y.par_chunks_mut(rows * cols).for_each(|y| softmax_columns_in_place(y, rows, cols));
     y
+}
+
+/// The softmax down the columns of one row-major `rows × cols` matrix, in place: the column
+/// maxima, the exponentials and their column sums, then the division, each pass along the rows.
+fn softmax_columns_in_place<T: Real>(y: &mut [T], rows: usize, cols: usize) {
+    let y = &mut y[..rows * cols];
+    let mut max = y[..cols].to_vec();
+    for row in y.chunks_exact(cols).skip(1) {
+        for (m, &v) in max.iter_mut().zip(row) {
+            if v > *m {
+                *m = v;
+            }
+        }
+    }
+    let mut sum = vec![T::ZERO; cols];
+    for yr in y.chunks_exact_mut(cols) {
+        for ((o, &m), s) in yr.iter_mut().zip(&max).zip(sum.iter_mut()) {
+            *o = (*o - m).exp();
+            *s += *o;
+        }
+    }
+    for yr in y.chunks_exact_mut(cols) {
+        for (o, &s) in yr.iter_mut().zip(&sum) {
+            *o /= s;
+        }
+    }
 }
 
 fn softmax_bwd<T: Real>(y: &[T], dy: &[T], (rows, cols): (usize, usize)) -> Vec<T> {
@@ -331,6 +387,105 @@ mod tests {
         }
     }
 
+    /// The block's output and the gradients of `Σ probe ⊙ y` in x and every variable, through
+    /// `attend` or `attend_composed`.
+    fn output_and_gradients(
+        b: &SelfAttention,
+        x: &Var,
+        probe: &Tensor,
+        fused: bool,
+    ) -> Vec<Vec<f64>> {
+        let t = |v: &Var| v.as_tensor().clone();
+        let weights = [t(&b.w_f), t(&b.w_g), t(&b.w_h)];
+        let rest = [t(&b.b_f), t(&b.b_g), t(&b.b_h), t(&b.gamma)];
+        let y = if fused {
+            attend(x.as_tensor(), &weights, &rest).unwrap()
+        } else {
+            attend_composed(x.as_tensor(), &weights, &rest).unwrap()
+        };
+        let grads = (&y * probe).unwrap().sum_all().unwrap().backward().unwrap();
+        let flat = |t: &Tensor| {
+            t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap()
+        };
+        let mut out = vec![flat(&y)];
+        for v in std::iter::once(x).chain(b.vars()) {
+            out.push(flat(grads.get(v.as_tensor()).expect("a gradient for every input")));
+        }
+        out
+    }
+
+    #[test]
+    fn the_fused_block_and_its_gradients_match_the_composition() {
+        let b = block(16);
+        let x = Var::from_tensor(&values(&[3, 16, 4, 5], 21)).unwrap();
+        let probe = values(&[3, 16, 4, 5], 22);
+        let fused = output_and_gradients(&b, &x, &probe, true);
+        let composed = output_and_gradients(&b, &x, &probe, false);
+        for (i, (f, c)) in fused.iter().zip(&composed).enumerate() {
+            assert_eq!(f.len(), c.len());
+            for (a, b) in f.iter().zip(c) {
+                assert!((a - b).abs() < 1e-11 * (1.0 + b.abs()), "output/gradient {i}: {a} vs {b}");
+            }
+        }
+        // f32, to f32 rounding (of the largest value: b_f's gradient is 0 but for rounding, the
+        // softmax being invariant to it).
+        let to32 =
+            |v: &Var| Var::from_tensor(&v.as_tensor().to_dtype(DType::F32).unwrap()).unwrap();
+        let b32 = SelfAttention {
+            channels: 16,
+            w_f: to32(&b.w_f),
+            b_f: to32(&b.b_f),
+            w_g: to32(&b.w_g),
+            b_g: to32(&b.b_g),
+            w_h: to32(&b.w_h),
+            b_h: to32(&b.b_h),
+            gamma: to32(&b.gamma),
+        };
+        let probe32 = probe.to_dtype(DType::F32).unwrap();
+        let fused = output_and_gradients(&b32, &to32(&x), &probe32, true);
+        for (i, (f, c)) in fused.iter().zip(&composed).enumerate() {
+            let scale = c.iter().fold(0f64, |m, v| m.max(v.abs()));
+            for (a, b) in f.iter().zip(c) {
+                assert!(
+                    (a - b).abs() < 1e-4 * scale.max(1.0),
+                    "f32 output/gradient {i}: {a} vs {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn frozen_weights_take_no_gradient_and_the_input_still_does() {
+        let b = block(8);
+        let x = Var::from_tensor(&values(&[2, 8, 3, 3], 31)).unwrap();
+        let y = b.forward_frozen(x.as_tensor(), true).unwrap();
+        let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        assert!(b.vars().iter().all(|v| grads.get(v.as_tensor()).is_none()));
+        let frozen =
+            grads.get(x.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        let y = b.forward(x.as_tensor()).unwrap();
+        let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+        let free =
+            grads.get(x.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        assert_eq!(frozen, free);
+        assert!(b.vars().iter().all(|v| grads.get(v.as_tensor()).is_some()));
+    }
+
+    #[test]
+    fn the_f32_exponential_is_within_two_ulp_of_libm() {
+        let mut worst = 0f64;
+        for i in 0..=200_000 {
+            let x = -87.0 + 175.0 * i as f32 / 200_000.0;
+            let (got, want) = (exp_f32(x) as f64, (x as f64).exp());
+            worst = worst.max((got - want).abs() / (want * f32::EPSILON as f64));
+        }
+        assert!(worst < 2.0, "{worst} ulp");
+        assert_eq!(exp_f32(0.0), 1.0);
+        assert!(exp_f32(f32::NAN).is_nan());
+        assert!(exp_f32(-1e4) < 1e-37 && exp_f32(-1e4) >= 0.0);
+        assert!(exp_f32(1e4).is_finite());
+    }
+
     #[test]
     fn a_new_block_is_the_identity() {
         let dev = Device::Cpu;
@@ -344,6 +499,21 @@ mod tests {
         );
         assert_eq!(init.vars.len(), b.vars().len());
         assert!(SelfAttention::new(&mut init, "small", 4).is_err());
+    }
+
+    #[test]
+    fn gradients_in_the_biases_and_gamma_match_finite_differences() {
+        let b = block(8);
+        let x = values(&[2, 8, 2, 3], 18);
+        let probe = values(&[2, 8, 2, 3], 19);
+        let t = |v: &Var| v.as_tensor().clone();
+        let weights = [t(&b.w_f), t(&b.w_g), t(&b.w_h)];
+        let f = |t: &[Tensor]| {
+            let rest = [t[0].clone(), t[1].clone(), t[2].clone(), t[3].clone()];
+            (attend(&x, &weights, &rest).unwrap() * &probe).unwrap().sum_all().unwrap()
+        };
+        let inputs = [t(&b.b_f), t(&b.b_g), t(&b.b_h), t(&b.gamma)];
+        train::gradcheck::check_gradients(&inputs, &f, 8, 1e-6);
     }
 
     #[test]
