@@ -4,6 +4,8 @@
 //! differences (and spectral normalization against an SVD).
 
 pub mod attention;
+pub mod bias_tanh;
 pub mod lstm;
+pub mod math;
 pub mod mdn;
 pub mod spectral;

@@ -8,6 +8,7 @@ use train::batchnorm::{bn_forward, Activation, BatchNorm, BatchNormInit};
 use train::bias_act::bias_act;
 use train::{Init, Mode};
 
+use crate::nn::bias_tanh::bias_tanh;
 use crate::nn::spectral::SpectralNorm;
 
 /// What a layer computes before its bias.
@@ -118,13 +119,31 @@ impl Layer {
         }
     }
 
-    pub fn forward(&mut self, x: &Tensor, pass: Pass) -> Result<Tensor> {
+    /// The convolution or linear map with the effective weight, before bias or batch norm.
+    fn apply_weight(&mut self, x: &Tensor, pass: Pass) -> Result<Tensor> {
         let w = self.effective_weight(pass)?;
-        let h = match &self.op {
-            Op::Conv(c) => conv2d(x, &w, c)?,
-            Op::Deconv(c) => conv_transpose2d(x, &w, c)?,
-            Op::Linear => x.matmul(&w.t()?)?,
-        };
+        match &self.op {
+            Op::Conv(c) => conv2d(x, &w, c),
+            Op::Deconv(c) => conv_transpose2d(x, &w, c),
+            Op::Linear => x.matmul(&w.t()?),
+        }
+    }
+
+    /// `tanh` of the layer's output (the generator's last layer): for a layer with a bias and
+    /// no activation, the bias and the tanh as one op ([`bias_tanh`]).
+    pub fn forward_tanh(&mut self, x: &Tensor, pass: Pass) -> Result<Tensor> {
+        match (&self.bias, &self.bn, self.act) {
+            (Some(_), None, Activation::Identity) => {
+                let h = self.apply_weight(x, pass)?;
+                let b = self.bias.as_ref().expect("matched above");
+                bias_tanh(&h, &tensor_of(b, pass.frozen))
+            }
+            _ => self.forward(x, pass)?.tanh(),
+        }
+    }
+
+    pub fn forward(&mut self, x: &Tensor, pass: Pass) -> Result<Tensor> {
+        let h = self.apply_weight(x, pass)?;
         if let Some(bn) = &mut self.bn {
             if matches!(self.op, Op::Linear) {
                 // Batch norm over features: (N, C) as (N, C, 1, 1).

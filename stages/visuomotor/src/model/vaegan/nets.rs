@@ -185,7 +185,7 @@ impl Generator {
                 }
             }
         }
-        self.out.forward(&h, pass)?.tanh()
+        self.out.forward_tanh(&h, pass)
     }
 }
 

@@ -153,39 +153,8 @@ impl Real for f32 {
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
     fn exp(self) -> Self {
-        exp_f32(self)
+        crate::nn::math::exp_f32(self)
     }
-}
-
-/// `eˣ` in f32 within about 2 ulp (Cephes' `expf`: x = n·ln 2 + r with |r| ≤ ln 2 / 2, a degree-6
-/// polynomial in r, times 2ⁿ built from its bits), without branches so that the softmax's loops
-/// vectorize: libm's `expf` is a call per element, three quarters of the softmax's time.
-/// Arguments are clamped to [−87, 88] (so e⁻⁸⁷ ≈ 1.6e−38 stands for anything smaller); NaN stays
-/// NaN.
-#[inline]
-fn exp_f32(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    // ln 2 in two parts, the first exact in few bits, so that n·LN2_HI is exact.
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    // 1.5·2²³: adding and subtracting it rounds to the nearest integer.
-    const ROUND: f32 = 12_582_912.0;
-    // Two selects rather than `clamp` or `max`/`min`, which would turn NaN into a bound.
-    let x = if x < -87.0 { -87.0 } else { x };
-    let x = if x > 88.0 { 88.0 } else { x };
-    // t's low mantissa bits hold n + 2²² (t is in [2²³, 2²⁴)): 2ⁿ from integer operations on
-    // its bits, which vectorize where a float-to-int conversion does not.
-    let t = x * LOG2E + ROUND;
-    let n = t - ROUND;
-    let r = (x - n * LN2_HI) - n * LN2_LO;
-    let p = 1.987_569_1e-4;
-    let p = p * r + 1.398_199_9e-3;
-    let p = p * r + 8.333_452e-3;
-    let p = p * r + 4.166_579_6e-2;
-    let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 5.000_000_1e-1;
-    let y = p * (r * r) + r + 1.0;
-    y * f32::from_bits(t.to_bits().wrapping_sub(ROUND.to_bits() - 127) << 23)
 }
 
 impl Real for f64 {
@@ -469,21 +438,6 @@ mod tests {
             grads.get(x.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
         assert_eq!(frozen, free);
         assert!(b.vars().iter().all(|v| grads.get(v.as_tensor()).is_some()));
-    }
-
-    #[test]
-    fn the_f32_exponential_is_within_two_ulp_of_libm() {
-        let mut worst = 0f64;
-        for i in 0..=200_000 {
-            let x = -87.0 + 175.0 * i as f32 / 200_000.0;
-            let (got, want) = (exp_f32(x) as f64, (x as f64).exp());
-            worst = worst.max((got - want).abs() / (want * f32::EPSILON as f64));
-        }
-        assert!(worst < 2.0, "{worst} ulp");
-        assert_eq!(exp_f32(0.0), 1.0);
-        assert!(exp_f32(f32::NAN).is_nan());
-        assert!(exp_f32(-1e4) < 1e-37 && exp_f32(-1e4) >= 0.0);
-        assert!(exp_f32(1e4).is_finite());
     }
 
     #[test]
