@@ -30,7 +30,7 @@ use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use super::{softmax_columns_in_place, Real};
+use super::{column_max, softmax_columns_from_max, Real};
 
 /// The block of one forward, which keeps what its backward needs.
 pub(super) struct AttentionOp {
@@ -138,8 +138,8 @@ fn sample_fwd<T: Real>(d: Dims, w: &[T], b: &[T], x: &[T], bufs: [&mut [T]; 4]) 
     }
     let (f, rest) = proj.split_at(k * p);
     let (g, h) = rest.split_at(k * p);
-    scores(f, g, p, beta);
-    softmax_columns_in_place(beta, p, p);
+    let max = scores(f, g, p, beta);
+    softmax_columns_from_max(beta, &max);
     gemm((c, p, p), o, false, row_major(h, p), row_major(beta, p));
     let gamma = b[r];
     for ((y, &o), &x) in y.iter_mut().zip(o.iter()).zip(x) {
@@ -210,9 +210,11 @@ fn sample_bwd<T: Real>(
     part
 }
 
-/// `S = Fᵀ G` (P × P) for F, G (k × P): row i of S is `Σ_a F[a, i] G[a, :]`. The GEMM
-/// crate does this K = k product at a third of its usual rate.
-fn scores<T: Real>(f: &[T], g: &[T], p: usize, s: &mut [T]) {
+/// `S = Fᵀ G` (P × P) for F, G (k × P): row i of S is `Σ_a F[a, i] G[a, :]`; and the column
+/// maxima of S for the softmax, while each row is in cache. The GEMM crate does this K = k
+/// product at a third of its usual rate.
+fn scores<T: Real>(f: &[T], g: &[T], p: usize, s: &mut [T]) -> Vec<T> {
+    let mut max = Vec::new();
     for (i, row) in s.chunks_exact_mut(p).enumerate() {
         row.fill(T::ZERO);
         for (fa, ga) in f.chunks_exact(p).zip(g.chunks_exact(p)) {
@@ -221,7 +223,13 @@ fn scores<T: Real>(f: &[T], g: &[T], p: usize, s: &mut [T]) {
                 *o += w * v;
             }
         }
+        if i == 0 {
+            max = row.to_vec();
+        } else {
+            column_max(&mut max, row);
+        }
     }
+    max
 }
 
 /// `dF = G dSᵀ` and `dG = F dS` for F, G (k × P) and dS (P × P), in one pass over the rows of

@@ -127,7 +127,7 @@ pub fn attend_composed(
 
 /// Softmax along axis −2 (down the columns of each matrix of the last two axes), as one op with
 /// its own backward on the CPU (f32 and f64): forward, per matrix, the column maxima, the
-/// exponentials and their column sums, then the division; backward
+/// exponentials and their column sums, then the scaling by their reciprocals; backward
 /// `dx = y ⊙ (dy − Σ_i dy ⊙ y)` with the sums down the columns. Each pass runs along the rows,
 /// so the inner loops are contiguous. candle's softmax along that axis is five ops whose backward
 /// runs a dozen more with strided reductions; the matrices here are independent and each is
@@ -178,27 +178,43 @@ fn softmax_fwd<T: Real>(x: &[T], (rows, cols): (usize, usize)) -> Vec<T> {
 }
 
 /// The softmax down the columns of one row-major `rows × cols` matrix, in place: the column
-/// maxima, the exponentials and their column sums, then the division, each pass along the rows.
+/// maxima, then [`softmax_columns_from_max`].
 fn softmax_columns_in_place<T: Real>(y: &mut [T], rows: usize, cols: usize) {
     let y = &mut y[..rows * cols];
     let mut max = y[..cols].to_vec();
     for row in y.chunks_exact(cols).skip(1) {
-        for (m, &v) in max.iter_mut().zip(row) {
-            if v > *m {
-                *m = v;
-            }
+        column_max(&mut max, row);
+    }
+    softmax_columns_from_max(y, &max);
+}
+
+/// `max = max(max, row)` elementwise (NaN in `row` is skipped, as in the softmax's maxima).
+fn column_max<T: Real>(max: &mut [T], row: &[T]) {
+    for (m, &v) in max.iter_mut().zip(row) {
+        if v > *m {
+            *m = v;
         }
     }
+}
+
+/// The softmax down the columns of `y` (rows of `max.len()`) given the column maxima: the
+/// exponentials and their column sums, then a multiplication by the sums' reciprocals, each
+/// pass along the rows.
+fn softmax_columns_from_max<T: Real>(y: &mut [T], max: &[T]) {
+    let cols = max.len();
     let mut sum = vec![T::ZERO; cols];
     for yr in y.chunks_exact_mut(cols) {
-        for ((o, &m), s) in yr.iter_mut().zip(&max).zip(sum.iter_mut()) {
+        for ((o, &m), s) in yr.iter_mut().zip(max).zip(sum.iter_mut()) {
             *o = (*o - m).exp();
             *s += *o;
         }
     }
+    for s in sum.iter_mut() {
+        *s = T::ONE / *s;
+    }
     for yr in y.chunks_exact_mut(cols) {
-        for (o, &s) in yr.iter_mut().zip(&sum) {
-            *o /= s;
+        for (o, &r) in yr.iter_mut().zip(&sum) {
+            *o *= r;
         }
     }
 }
