@@ -32,6 +32,9 @@ pub enum Activation {
     Relu,
     /// LeakyReLU with slope [`LEAKY_SLOPE`].
     LeakyRelu,
+    /// tanh (a generator's output layer), on the CPU by [`crate::math::tanh_f32`], which
+    /// vectorizes (within a few ulp of the exact value).
+    Tanh,
 }
 
 impl Activation {
@@ -54,11 +57,12 @@ impl Activation {
                     v * LEAKY_SLOPE
                 }
             }
+            Activation::Tanh => crate::math::tanh_f32(v),
         }
     }
 
-    /// The derivative, read off the output (the sign of the output is the sign of the input
-    /// for all three).
+    /// The derivative, read off the output (for the piecewise-linear ones the sign of the
+    /// output is the sign of the input; tanh's is 1 − y²).
     #[inline]
     pub(crate) fn derivative_from_output(self, y: f32) -> f32 {
         match self {
@@ -77,6 +81,7 @@ impl Activation {
                     LEAKY_SLOPE
                 }
             }
+            Activation::Tanh => 1.0 - y * y,
         }
     }
 
@@ -90,6 +95,7 @@ impl Activation {
                 let neg = x.sub(&pos)?;
                 pos + (neg * LEAKY_SLOPE as f64)?
             }
+            Activation::Tanh => x.tanh(),
         }
     }
 }

@@ -167,6 +167,39 @@ mod tests {
     }
 
     #[test]
+    fn tanh_matches_the_composition_in_f64() {
+        for shape in [&[3, 5, 4, 7][..], &[6, 9], &[2, 3, 5]] {
+            // Inputs of order 2, so that tanh's steep middle and its flat tails are both used.
+            let x = (random(shape, 1) * 2.0).unwrap();
+            let b = random(&[shape[1]], 2);
+            let r = random(shape, 3);
+            let fused = run(bias_act, &x, &b, &r, Activation::Tanh);
+            let f64s = |t: &Tensor| t.to_dtype(DType::F64).unwrap();
+            let (xv, bv) =
+                (Var::from_tensor(&f64s(&x)).unwrap(), Var::from_tensor(&f64s(&b)).unwrap());
+            let y = bias_act_composite(xv.as_tensor(), bv.as_tensor(), Activation::Tanh).unwrap();
+            let grads = (&y * f64s(&r)).unwrap().sum_all().unwrap().backward().unwrap();
+            let f = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+            let exact = [f(&y), f(grads.get(&xv).unwrap()), f(grads.get(&bv).unwrap())];
+            for (k, (got, want)) in fused.iter().zip(&exact).enumerate() {
+                assert_eq!(got.len(), want.len());
+                for (&a, &w) in got.iter().zip(want) {
+                    assert!(
+                        (a as f64 - w).abs() < 2e-6 * (1.0 + w.abs()),
+                        "{shape:?} part {k}: {a} vs {w}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_bias_of_the_wrong_size_is_refused() {
+        let x = random(&[2, 3, 4], 4);
+        assert!(bias_act(&x, &random(&[4], 6), Activation::Tanh).is_err());
+    }
+
+    #[test]
     fn inputs_that_take_no_gradient_get_none() {
         let x = random(&[2, 3, 4], 4);
         let b = Var::from_tensor(&random(&[3], 5)).unwrap();

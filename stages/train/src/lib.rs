@@ -22,6 +22,7 @@ pub mod driver;
 pub mod gradcheck;
 pub mod init;
 pub mod loss;
+pub mod math;
 pub mod rng;
 
 pub use adam::{Adam, AdamConfig};

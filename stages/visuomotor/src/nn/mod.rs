@@ -4,8 +4,7 @@
 //! differences (and spectral normalization against an SVD).
 
 pub mod attention;
-pub mod bias_tanh;
 pub mod lstm;
-pub mod math;
+pub use train::math;
 pub mod mdn;
 pub mod spectral;

@@ -8,7 +8,6 @@ use train::batchnorm::{bn_forward, Activation, BatchNorm, BatchNormInit};
 use train::bias_act::bias_act;
 use train::{Init, Mode};
 
-use crate::nn::bias_tanh::bias_tanh;
 use crate::nn::spectral::SpectralNorm;
 
 /// What a layer computes before its bias.
@@ -130,13 +129,13 @@ impl Layer {
     }
 
     /// `tanh` of the layer's output (the generator's last layer): for a layer with a bias and
-    /// no activation, the bias and the tanh as one op ([`bias_tanh`]).
+    /// no activation, the bias and the tanh as one op ([`train::bias_act::bias_act`]).
     pub fn forward_tanh(&mut self, x: &Tensor, pass: Pass) -> Result<Tensor> {
         match (&self.bias, &self.bn, self.act) {
             (Some(_), None, Activation::Identity) => {
                 let h = self.apply_weight(x, pass)?;
                 let b = self.bias.as_ref().expect("matched above");
-                bias_tanh(&h, &tensor_of(b, pass.frozen))
+                train::bias_act::bias_act(&h, &tensor_of(b, pass.frozen), Activation::Tanh)
             }
             _ => self.forward(x, pass)?.tanh(),
         }
