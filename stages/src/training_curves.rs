@@ -52,9 +52,10 @@ pub struct TrainingCurvesParams {
     /// Height of each panel in pixels (the figure grows with the number of panels).
     pub panel_height: u32,
     /// Logs drawn first (and listed first in the legend), in this order; the others follow in
-    /// name order.
+    /// name order. A name that is not connected is an error.
     pub order: Vec<String>,
-    /// Legend labels by log name, e.g. `{ pg: "policy gradient" }`; default: the name.
+    /// Legend labels by log name, e.g. `{ pg: "policy gradient" }`; default: the name. A name
+    /// that is not connected is an error.
     pub labels: BTreeMap<String, String>,
 }
 
@@ -129,35 +130,21 @@ impl StageKind for TrainingCurves {
             };
             tables.push((name.to_string(), table));
         }
-        if let Some(name) = params.labels.keys().find(|k| !tables.iter().any(|(n, _)| n == *k)) {
-            let all: Vec<&str> = tables.iter().map(|(n, _)| n.as_str()).collect();
-            return Err(StageError::failed(format!(
-                "`labels` names log `{name}`, which is not connected (connected: {})",
-                all.join(", ")
-            )));
-        }
-        let logs = tables
+        let connected: Vec<&str> = tables.iter().map(|(n, _)| n.as_str()).collect();
+        let names = crate::figure::named_order(&connected, &params.order, &params.labels, "log")?;
+        let logs = names
             .iter()
-            .map(|(name, table)| Log::from_table(name, table))
+            .map(|name| {
+                let (_, table) = tables.iter().find(|(n, _)| n == name).expect("a connected log");
+                Log::from_table(name, table)
+            })
             .collect::<Result<Vec<_>, _>>()?;
-        let figure = Figure::new(order(logs, &params.order), params)?;
+        let figure = Figure::new(logs, params)?;
         Ok(Outputs::from([
             ("figure".to_string(), Artifact::File(figure.png()?)),
             ("svg".to_string(), Artifact::File(figure.svg()?.into_bytes())),
         ]))
     }
-}
-
-/// `logs` with the names in `first` first, in that order, then the rest in their order.
-fn order(mut logs: Vec<Log>, first: &[String]) -> Vec<Log> {
-    let mut out = Vec::with_capacity(logs.len());
-    for name in first {
-        if let Some(i) = logs.iter().position(|l| &l.name == name) {
-            out.push(logs.remove(i));
-        }
-    }
-    out.extend(logs);
-    out
 }
 
 /// One training log as drawn: the iteration of every row and each drawable column.

@@ -315,6 +315,14 @@ fn labels_for_logs_that_are_not_connected_are_errors() {
 }
 
 #[test]
+fn an_order_naming_a_log_that_is_not_connected_is_an_error() {
+    let params = TrainingCurvesParams { order: vec!["pq".to_string()], ..Default::default() };
+    let ctx = Context::for_test([("pg".to_string(), Artifact::Table(pg_log(3)))], 0);
+    let e = TrainingCurves::run(&params, &ctx).unwrap_err().to_string();
+    assert_eq!(e, "`order` names log `pq`, which is not connected (connected: pg)");
+}
+
+#[test]
 fn parameters_have_defaults_and_are_validated() {
     let mut registry = Registry::default();
     registry.register::<TrainingCurves>();
