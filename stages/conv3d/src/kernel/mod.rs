@@ -5,8 +5,8 @@
 //! `conv_fwd: y = W · col(x)`, `conv_bwd_data: x = col2vol(Wᵀ · y)` and
 //! `conv_bwd_weight: W = Σ_b y_b · col(x_b)ᵀ`.
 //! The col matrix is produced block by block (a row range times a slab of output planes, about
-//! [`BLOCK_ELEMS`] elements) into one reused scratch buffer per task, so it stays in cache
-//! (with the `gemm` crate; OpenBLAS gets larger blocks) and is never allocated whole. vol2col and
+//! [`BLOCK_ELEMS`] elements) into one reused scratch buffer per task, so it stays in L2 (with
+//! the `gemm` crate; OpenBLAS gets larger blocks) and is never allocated whole. vol2col and
 //! col2vol go through per-channel phase volumes ([`col`]), so every tap copies contiguous runs.
 //!
 //! Parallelism is over the batch: each rayon task takes a group of samples and runs
@@ -138,12 +138,9 @@ elem!(f64, cblas_dgemm);
 /// constant so that the summation order depends on the batch size only, never on the threads.
 const WGRAD_GROUPS: usize = 8;
 
-/// Target size (elements) of one block of the col matrix: 1 MB of f32, about the size of the
-/// L2 caches of the two-core Zen machine (256 K against 64 K: the single-frame video GAN's 2-D
-/// layers 9% faster, the 3D-GAN's 64→128 16³ layer forward and backward 17%; 1 M worse for
-/// both).
+/// Target size (elements) of one block of the col matrix.
 #[cfg(not(feature = "openblas"))]
-const BLOCK_ELEMS: usize = 256 * 1024;
+const BLOCK_ELEMS: usize = 64 * 1024;
 /// OpenBLAS packs its operands itself and does better with few large calls (1 M elements: 11%
 /// faster than 64 K on the 64→128 16³ layer, 4 M no better).
 #[cfg(feature = "openblas")]
