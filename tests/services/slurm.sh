@@ -22,6 +22,17 @@ chown slurm:slurm "$dir/state" "$dir/log" "$dir/run"
 chmod 755 "$dir"
 key=/etc/munge/munge.key
 [ -s "$key" ] || { echo "slurm.sh: $key is missing (the munge package makes it)" >&2; exit 1; }
+# A start that fails stops what it started (the tests' watchdog only learns of daemons that came
+# up), so that nothing is left holding the ports or the munge socket.
+up=no
+stop_started() {
+    [ "$up" = yes ] && return
+    for f in "$dir/run/slurmd.pid" "$dir/run/slurmctld.pid" "$dir/munge/munged.pid"; do
+        if [ -s "$f" ]; then kill "$(cat "$f")" 2>/dev/null || true; fi
+    done
+    return 0
+}
+trap stop_started EXIT
 # munged as the munge user, with a socket of its own.
 sock=$dir/munge/munge.socket
 su -s /bin/sh munge -c "/usr/sbin/munged --socket=$sock --pid-file=$dir/munge/munged.pid --log-file=$dir/munge/munged.log --seed-file=$dir/munge/seed --force"
@@ -67,8 +78,11 @@ export SLURM_CONF=$dir/slurm.conf
 /usr/sbin/slurmctld -f "$dir/slurm.conf"
 /usr/sbin/slurmd -f "$dir/slurm.conf"
 for _ in $(seq 150); do
+    # A controller that died at start (its port taken, say) is not waited for.
+    pgrep -f "slurmctld -f $dir/slurm.conf" >/dev/null || break
     if timeout 5 sinfo -h -o %t 2>/dev/null | grep -qE '^(idle|mix|alloc)'; then
         echo "$(cat "$dir/munge/munged.pid") $(cat "$dir/run/slurmctld.pid") $(cat "$dir/run/slurmd.pid")"
+        up=yes
         exit 0
     fi
     sleep 0.2
