@@ -91,18 +91,13 @@ fn time_layer(l: &Layer, reps: usize) -> candle_core::Result<(f64, f64, f64)> {
     Ok((median(&mut fwd), median(&mut total), median(&mut cpu)))
 }
 
+#[path = "../../../examples/common/alloc.rs"]
+mod alloc;
+
 fn main() -> candle_core::Result<()> {
     // mimalloc with purging disabled, as the `pipeline` binary runs (freed buffers stay
     // committed instead of coming back as page faults): set by re-executing itself.
-    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
-        let exe = std::env::current_exe().expect("own path");
-        let status = std::process::Command::new(exe)
-            .args(std::env::args_os().skip(1))
-            .env("MIMALLOC_PURGE_DELAY", "-1")
-            .status()
-            .expect("re-exec with MIMALLOC_PURGE_DELAY");
-        std::process::exit(status.code().unwrap_or(1));
-    }
+    alloc::reexec_without_purging();
     let args: Vec<String> = std::env::args().collect();
     let arg = |name: &str| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1));
     let threads: usize = arg("--threads").and_then(|s| s.parse().ok()).unwrap_or(2);

@@ -26,16 +26,11 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 mod cpu;
 use cpu::cpu_seconds;
 
+#[path = "../../../examples/common/alloc.rs"]
+mod alloc;
+
 fn main() {
-    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
-        let exe = std::env::current_exe().expect("own path");
-        let status = Command::new(exe)
-            .args(std::env::args_os().skip(1))
-            .env("MIMALLOC_PURGE_DELAY", "-1")
-            .status()
-            .expect("re-exec with MIMALLOC_PURGE_DELAY");
-        std::process::exit(status.code().unwrap_or(1));
-    }
+    alloc::reexec_without_purging();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let iterations: usize = args.iter().find_map(|a| a.parse().ok()).unwrap_or(3);
     let torch = !args.iter().any(|a| a == "--no-torch");

@@ -25,7 +25,6 @@
 //! the kernel on free, so every such buffer comes back as page faults (about a fifth of an
 //! iteration here).
 
-use std::process::Command;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
@@ -90,16 +89,11 @@ fn batch(c: &VaeGanConfig, n: usize, device: &Device) -> candle_core::Result<Bat
     })
 }
 
+#[path = "../../../examples/common/alloc.rs"]
+mod alloc;
+
 fn main() {
-    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
-        let exe = std::env::current_exe().expect("own path");
-        let status = Command::new(exe)
-            .args(std::env::args_os().skip(1))
-            .env("MIMALLOC_PURGE_DELAY", "-1")
-            .status()
-            .expect("re-exec with MIMALLOC_PURGE_DELAY");
-        std::process::exit(status.code().unwrap_or(1));
-    }
+    alloc::reexec_without_purging();
     // A pool of RAYON_NUM_THREADS threads (rayon's default count without it) that the whole
     // iteration runs in, as a stage runs on the engine's pool: the kernels' parallel loops then
     // start from a worker thread instead of handing every op over from the main thread.
